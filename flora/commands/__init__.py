@@ -1,0 +1,1 @@
+"""Subcommands of the ``flora`` CLI, one module each (see ``flora.cli``)."""

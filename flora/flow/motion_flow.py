@@ -1,0 +1,91 @@
+"""The motion flow o_t: tracked 3D keypoints grouped by region of interest.
+
+This is the only view of the world a potential program gets: no pixels, no simulator state.
+Points are in metres, in the canonical object-centric frame named by ``canonical_frame_id``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MotionFlow:
+    """Keypoints of every RoI at one frame, grouped by RoI in the order of ``names``.
+
+    ``points`` is (N, 3) float, ``visible`` is (N,) bool, and ``counts[i]`` points belong to
+    ``names[i]``; ``sum(counts) == N``.
+    """
+
+    names: tuple[str, ...]
+    counts: np.ndarray
+    points: np.ndarray
+    visible: np.ndarray
+    canonical_frame_id: str = "object"
+    _offsets: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        names = tuple(str(n) for n in self.names)
+        counts = np.asarray(self.counts, dtype=np.int64).reshape(-1)
+        points = np.asarray(self.points, dtype=np.float64).reshape(-1, 3)
+        visible = np.asarray(self.visible, dtype=bool).reshape(-1)
+        if len(names) != len(counts):
+            raise ValueError(f"MotionFlow: {len(names)} names but {len(counts)} counts")
+        if len(set(names)) != len(names):
+            raise ValueError(f"MotionFlow: duplicate RoI names in {names}")
+        if np.any(counts < 0):
+            raise ValueError("MotionFlow: negative point count")
+        if int(counts.sum()) != len(points):
+            raise ValueError(f"MotionFlow: counts sum to {int(counts.sum())} but there are {len(points)} points")
+        if len(visible) != len(points):
+            raise ValueError(f"MotionFlow: {len(visible)} visibility flags for {len(points)} points")
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "counts", counts)
+        object.__setattr__(self, "points", points)
+        object.__setattr__(self, "visible", visible)
+        object.__setattr__(self, "_offsets", np.concatenate([[0], np.cumsum(counts)]))
+
+    @classmethod
+    def from_groups(
+        cls,
+        groups: dict[str, np.ndarray],
+        visible: dict[str, np.ndarray] | None = None,
+        canonical_frame_id: str = "object",
+    ) -> MotionFlow:
+        """Build from ``{roi_name: (n_i, 3) points}``; every point visible unless ``visible`` says otherwise."""
+        names = tuple(groups)
+        arrays = [np.asarray(groups[n], dtype=np.float64).reshape(-1, 3) for n in names]
+        flags = [
+            np.ones(len(a), dtype=bool) if visible is None else np.asarray(visible[n], dtype=bool)
+            for n, a in zip(names, arrays, strict=True)
+        ]
+        return cls(
+            names=names,
+            counts=np.array([len(a) for a in arrays], dtype=np.int64),
+            points=np.concatenate(arrays) if arrays else np.zeros((0, 3)),
+            visible=np.concatenate(flags) if flags else np.zeros(0, dtype=bool),
+            canonical_frame_id=canonical_frame_id,
+        )
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"no RoI named {name!r} in this flow (has {list(self.names)})") from None
+
+    def roi_points(self, name: str, visible_only: bool = False) -> np.ndarray:
+        """(n, 3) points of one RoI; with ``visible_only`` just those tracked in this frame."""
+        i = self.index(name)
+        sl = slice(int(self._offsets[i]), int(self._offsets[i + 1]))
+        pts = self.points[sl]
+        return pts[self.visible[sl]] if visible_only else pts
+
+    def roi_visible(self, name: str) -> np.ndarray:
+        i = self.index(name)
+        return self.visible[int(self._offsets[i]) : int(self._offsets[i + 1])]
+
+    def has(self, names: Sequence[str]) -> bool:
+        return all(n in self.names for n in names)

@@ -1,0 +1,219 @@
+"""flora_msgs ⇄ numpy and core objects.
+
+Every ``*_fields`` function returns a plain dict shaped like the message (nested dicts for nested
+messages, lists for arrays). The same dict is written to MCAP by ``mcap_ros2`` without rclpy, and
+turned into an rclpy message by :func:`to_ros`. The ``*_from_msg`` readers are duck-typed: they
+accept rclpy messages and the objects ``mcap_ros2`` decodes alike, so online nodes and offline
+bag replay share one conversion.
+"""
+
+from __future__ import annotations
+
+import array
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from flora.flow.motion_flow import MotionFlow
+
+NS_PER_S = 1_000_000_000
+EPISODE_START = 0
+EPISODE_END = 1
+
+
+def stamp_fields(stamp_ns: int) -> dict[str, int]:
+    if stamp_ns < 0:
+        raise ValueError(f"negative stamp {stamp_ns} ns")
+    return {"sec": int(stamp_ns // NS_PER_S), "nanosec": int(stamp_ns % NS_PER_S)}
+
+
+def header_fields(stamp_ns: int, frame_id: str = "") -> dict[str, Any]:
+    return {"stamp": stamp_fields(stamp_ns), "frame_id": frame_id}
+
+
+def stamp_ns_of(msg: Any) -> int:
+    """Header stamp of a message in nanoseconds."""
+    stamp = msg.header.stamp
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def _floats(values: Any, dtype: type = np.float32) -> list[float]:
+    return np.asarray(values, dtype=dtype).reshape(-1).tolist()
+
+
+def flow_state_fields(flow: MotionFlow, stamp_ns: int, episode: int, step: int, frame_id: str = "") -> dict:
+    return {
+        "header": header_fields(stamp_ns, frame_id),
+        "episode": int(episode),
+        "step": int(step),
+        "canonical_frame_id": flow.canonical_frame_id,
+        "names": list(flow.names),
+        "counts": [int(c) for c in flow.counts],
+        "points": _floats(flow.points),
+        "visible": [int(v) for v in flow.visible],
+    }
+
+
+def motion_flow_from_msg(msg: Any) -> MotionFlow:
+    """FlowState → MotionFlow; raises ValueError when the arrays do not agree with each other."""
+    points = np.asarray(msg.points, dtype=np.float64)
+    if points.size % 3:
+        raise ValueError(f"FlowState.points has {points.size} values, not a multiple of 3")
+    visible = np.frombuffer(bytes(msg.visible), dtype=np.uint8) if msg.visible is not None else []
+    return MotionFlow(
+        names=tuple(msg.names),
+        counts=np.asarray(msg.counts, dtype=np.int64),
+        points=points.reshape(-1, 3),
+        visible=np.asarray(visible, dtype=bool),
+        canonical_frame_id=str(msg.canonical_frame_id),
+    )
+
+
+def roi_array_fields(
+    names: Sequence[str], boxes: np.ndarray, scores: Sequence[float], stamp_ns: int, episode: int, step: int
+) -> dict:
+    boxes = np.asarray(boxes, dtype=np.float32).reshape(-1, 4)
+    if not (len(names) == len(boxes) == len(scores)):
+        raise ValueError(f"RoiArray: {len(names)} names, {len(boxes)} boxes, {len(scores)} scores")
+    return {
+        "header": header_fields(stamp_ns),
+        "episode": int(episode),
+        "step": int(step),
+        "names": list(names),
+        "boxes": _floats(boxes),
+        "scores": _floats(scores),
+    }
+
+
+def rois_from_msg(msg: Any) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """RoiArray → (names, boxes (N, 4) as x, y, w, h, scores (N,))."""
+    boxes = np.asarray(msg.boxes, dtype=np.float64)
+    if boxes.size != 4 * len(msg.names):
+        raise ValueError(f"RoiArray: {boxes.size} box values for {len(msg.names)} RoIs")
+    return tuple(msg.names), boxes.reshape(-1, 4), np.asarray(msg.scores, dtype=np.float64)
+
+
+def potential_state_fields(
+    potential: float, stage: int, stamp_ns: int, episode: int, step: int, valid: bool = True, error: str = ""
+) -> dict:
+    return {
+        "header": header_fields(stamp_ns),
+        "episode": int(episode),
+        "step": int(step),
+        "potential": float(potential),
+        "stage": int(stage),
+        "valid": bool(valid),
+        "error": error,
+    }
+
+
+def reward_state_fields(
+    *,
+    reward: float,
+    env_reward: float,
+    local_pbrs: float,
+    global_ms: float,
+    milestone: int,
+    potential: float,
+    stage: int,
+    success: bool,
+    done: bool,
+    stamp_ns: int,
+    episode: int,
+    step: int,
+) -> dict:
+    return {
+        "header": header_fields(stamp_ns),
+        "episode": int(episode),
+        "step": int(step),
+        "reward": float(reward),
+        "env_reward": float(env_reward),
+        "local_pbrs": float(local_pbrs),
+        "global_ms": float(global_ms),
+        "milestone": int(milestone),
+        "potential": float(potential),
+        "stage": int(stage),
+        "success": bool(success),
+        "done": bool(done),
+    }
+
+
+def episode_event_fields(
+    event: int, episode: int, stamp_ns: int, task: str = "", variant: str = "", seed: int = 0, success: bool = False
+) -> dict:
+    if event not in (EPISODE_START, EPISODE_END):
+        raise ValueError(f"EpisodeEvent.event must be START ({EPISODE_START}) or END ({EPISODE_END}), got {event}")
+    return {
+        "header": header_fields(stamp_ns),
+        "episode": int(episode),
+        "event": int(event),
+        "success": bool(success),
+        "task": task,
+        "variant": variant,
+        "seed": int(seed),
+    }
+
+
+def action_fields(delta: Sequence[float], gripper: float, stamp_ns: int, episode: int, step: int) -> dict:
+    return {
+        "header": header_fields(stamp_ns),
+        "episode": int(episode),
+        "step": int(step),
+        "delta": _floats(delta),
+        "gripper": float(gripper),
+    }
+
+
+def action_from_msg(msg: Any) -> tuple[np.ndarray, float]:
+    """Action → (delta, gripper). Shape and finiteness are checked by whoever executes it."""
+    return np.asarray(msg.delta, dtype=np.float64), float(msg.gripper)
+
+
+def to_ros(type_name: str, fields: Mapping[str, Any]) -> Any:
+    """Build an rclpy message of ``type_name`` (e.g. ``"flora_msgs/msg/FlowState"``) from a fields dict."""
+    msg = ros_message_class(type_name)()
+    _assign(msg, fields)
+    return msg
+
+
+def ros_message_class(type_name: str) -> type:
+    """The generated Python class of ``pkg/msg/Type`` (needs the package built; see ``build``)."""
+    import importlib
+
+    parts = type_name.split("/")
+    if len(parts) != 3 or parts[1] not in ("msg", "srv"):
+        raise ValueError(f"not a ROS interface type name: {type_name!r} (expected 'pkg/msg/Type')")
+    module = importlib.import_module(f"{parts[0]}.{parts[1]}")
+    try:
+        return getattr(module, parts[2])
+    except AttributeError:
+        raise ValueError(f"{parts[0]}.{parts[1]} has no type {parts[2]!r}") from None
+
+
+def _assign(msg: Any, fields: Mapping[str, Any]) -> None:
+    for name, value in fields.items():
+        if isinstance(value, Mapping):
+            _assign(getattr(msg, name), value)
+            continue
+        current = getattr(msg, name)
+        if isinstance(current, array.array):
+            value = array.array(current.typecode, value)
+        elif isinstance(current, bytes | bytearray):
+            value = bytes(value)
+        setattr(msg, name, value)
+
+
+def fields_of(msg: Any) -> Any:
+    """A message (rclpy or mcap-decoded) as plain dicts and lists, recursively."""
+    if isinstance(msg, str | bytes | int | float | bool) or msg is None:
+        return msg
+    if isinstance(msg, array.array | np.ndarray | list | tuple):
+        return [fields_of(v) for v in msg]
+    slots = getattr(msg, "__slots__", None)
+    names = (
+        [s.lstrip("_") for s in slots if s != "_check_fields"]
+        if slots
+        else [k for k in vars(msg) if not k.startswith("_")]
+    )
+    return {n: fields_of(getattr(msg, n)) for n in names}
