@@ -1,0 +1,226 @@
+"""MCAP bags, ROS 2 flavoured, without rclpy.
+
+Bags are written with the ``ros2`` profile, ``ros2msg`` schemas and ``cdr`` message encoding —
+the layout rosbag2's MCAP storage writes, so ``ros2 bag``, ``rosbags`` and Foxglove read them.
+Messages are plain field dicts (see :mod:`flora_msgs_py.convert`); schema text comes from the
+installed ``.msg`` files (:mod:`flora_msgs_py.schemas`).
+
+Crash safety: messages go into compressed chunks of ``chunk_size`` bytes, and each chunk is
+flushed to disk when it closes, so a process that dies mid-episode leaves a file readable up to
+its last complete chunk. :class:`BagReader` reads such a file, reports it as truncated and names
+it; a file that is not MCAP at all raises :class:`BagError` naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType
+from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.writer import Writer as Ros2Writer
+
+from flora_msgs_py.schemas import schema_name, schema_text
+
+log = logging.getLogger(__name__)
+NS_PER_S = 1_000_000_000
+
+
+class BagError(ValueError):
+    """A bag that cannot be read (or written), with the file it concerns in the message."""
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    topic: str
+    type_name: str  # "pkg/msg/Type"
+    log_time_ns: int
+    stamp_ns: int  # header stamp when the message has one, else log time
+    msg: Any  # decoded message: attributes named like the .msg fields
+
+
+class BagWriter:
+    """Writes one MCAP bag. Use as a context manager; ``close`` writes the summary and index."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        chunk_size: int = 256 * 1024,
+        compression: str = "zstd",
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            codec = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[
+                compression
+            ]
+        except KeyError:
+            raise BagError(f"{self.path}: unknown compression {compression!r} (zstd, lz4, none)") from None
+        self._stream: IO[bytes] = _FlushingFile(self.path.open("wb"), chunk_size)
+        self._writer = Ros2Writer(self._stream, chunk_size=chunk_size, compression=codec)
+        self._schemas: dict[str, Any] = {}
+        self._channels: dict[str, str] = {}
+        self.message_count = 0
+        for name, data in (metadata or {}).items():
+            self.add_metadata(name, data)
+
+    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """A named string→string record (values that are not strings are stored as JSON)."""
+        self._writer.add_metadata(
+            name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
+        )
+
+    def write(
+        self,
+        topic: str,
+        type_name: str,
+        fields: Mapping[str, Any],
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        if topic in self._channels and self._channels[topic] != type_name:
+            raise BagError(f"{self.path}: topic {topic} is {self._channels[topic]}, not {type_name}")
+        schema = self._schemas.get(type_name)
+        if schema is None:
+            schema = self._writer.register_msgdef(schema_name(type_name), schema_text(type_name))
+            self._schemas[type_name] = schema
+        self._channels[topic] = type_name
+        self._writer.write_message(
+            topic, schema, dict(fields), log_time=int(log_time_ns),
+            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+        )
+        self.message_count += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.finish()
+            self._stream.close()
+            self._writer = None
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _FlushingFile:
+    """A file that is flushed whenever a chunk's worth of bytes has been written (crash safety)."""
+
+    def __init__(self, raw: IO[bytes], flush_every: int) -> None:
+        self._raw = raw
+        self._flush_every = flush_every
+        self._since_flush = 0
+
+    def write(self, data: bytes) -> int:
+        n = self._raw.write(data)
+        self._since_flush += len(data)
+        if self._since_flush >= self._flush_every:
+            self._raw.flush()
+            self._since_flush = 0
+        return n
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def flush(self) -> None:
+        self._raw.flush()
+
+    def close(self) -> None:
+        self._raw.close()
+
+
+class BagReader:
+    """Reads a bag written by :class:`BagWriter`, rosbag2, or anything producing ROS 2 MCAP.
+
+    Reads sequentially, so a file cut short by a crash yields every message up to its last
+    complete chunk; ``truncated`` then becomes True (and ``strict=True`` raises instead).
+    """
+
+    def __init__(self, path: str | Path, strict: bool = False) -> None:
+        self.path = Path(path)
+        self.strict = strict
+        self.truncated = False
+        if not self.path.is_file():
+            raise BagError(f"{self.path}: no such bag file")
+        with self.path.open("rb") as stream:
+            magic = stream.read(8)
+        if len(magic) < 8 or not magic.startswith(b"\x89MCAP"):
+            raise BagError(f"{self.path}: not an MCAP file (bad magic bytes)")
+        self._decoder = DecoderFactory()
+        self._decoders: dict[int, Any] = {}
+
+    def _records(self) -> Iterator[Any]:
+        with self.path.open("rb") as stream:
+            reader = StreamReader(stream, skip_magic=False, validate_crcs=True)
+            try:
+                yield from reader.records
+            except (EndOfFile, InvalidMagic, McapError, ValueError, EOFError) as exc:
+                # A crash leaves a partial chunk or a missing footer: everything before it stands.
+                self.truncated = True
+                message = f"{self.path}: truncated or corrupt after the last complete record ({type(exc).__name__})"
+                if self.strict:
+                    raise BagError(message) from exc
+                log.warning(message)
+
+    def topics(self) -> dict[str, str]:
+        """Topic → ``pkg/msg/Type`` for every channel in the bag."""
+        schemas: dict[int, Schema] = {}
+        out: dict[str, str] = {}
+        for record in self._records():
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                out[record.topic] = schemas[record.schema_id].name if record.schema_id in schemas else ""
+        return out
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        return {r.name: dict(r.metadata) for r in self._records() if isinstance(r, Metadata)}
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        """Decoded messages in file order (the order they were written)."""
+        wanted = None if topics is None else set(topics)
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        for record in self._records():
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    raise BagError(f"{self.path}: message on unknown channel {record.channel_id}")
+                if wanted is not None and channel.topic not in wanted:
+                    continue
+                schema = schemas.get(channel.schema_id)
+                if schema is None:
+                    raise BagError(f"{self.path}: channel {channel.topic} has no schema")
+                decoder = self._decoders.get(schema.id)
+                if decoder is None:
+                    decoder = self._decoder.decoder_for(channel.message_encoding, schema)
+                    if decoder is None:
+                        raise BagError(f"{self.path}: cannot decode {channel.message_encoding} on {channel.topic}")
+                    self._decoders[schema.id] = decoder
+                try:
+                    msg = decoder(record.data)
+                except Exception as exc:  # corrupt payload: name the file, topic and time
+                    raise BagError(
+                        f"{self.path}: cannot decode {schema.name} on {channel.topic} at {record.log_time}: {exc}"
+                    ) from exc
+                header = getattr(msg, "header", None)
+                stamp = (
+                    int(header.stamp.sec) * NS_PER_S + int(header.stamp.nanosec)
+                    if header is not None and hasattr(header, "stamp")
+                    else record.log_time
+                )
+                yield BagMessage(channel.topic, schema.name, record.log_time, stamp, msg)
+
