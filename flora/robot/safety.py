@@ -1,0 +1,164 @@
+"""Turning learner actions into safe end-effector targets, and holding when actions stop.
+
+The bridge between the learner and an arm's driver owns three guarantees, whatever the learner
+sends: (1) a target never leaves the workspace box and never moves further than the per-step
+limits from the arm's measured pose; (2) malformed actions (NaN, inf, wrong length) are rejected
+with a reason and the arm holds; (3) when no valid action has arrived for ``watchdog_timeout_s``
+(learner stalled or dead) the arm holds the pose it had when the watchdog fired.
+
+Poses are position (x, y, z) in metres in the robot base frame and orientation as a unit
+quaternion (x, y, z, w), the geometry_msgs convention. An action's ``delta`` is
+(dx, dy, dz) or (dx, dy, dz, rx, ry, rz): metres, and a rotation vector in radians applied in
+the base frame; ``gripper`` is in [0, 1] (0 open, 1 closed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+@dataclass(frozen=True)
+class BridgeLimits:
+    """Safety limits of the learner → driver bridge (node parameters come from these fields)."""
+
+    workspace_low: tuple[float, float, float] = (0.25, -0.35, 0.0)
+    """Lower corner of the allowed end-effector box, metres, robot base frame."""
+    workspace_high: tuple[float, float, float] = (0.75, 0.35, 0.45)
+    """Upper corner of the allowed end-effector box, metres."""
+    max_step_translation: float = 0.03
+    """Largest translation of one command from the measured pose, metres (per axis)."""
+    max_step_rotation: float = 0.25
+    """Largest rotation of one command from the measured orientation, radians."""
+    max_command_rate_hz: float = 50.0
+    """Commands closer together than 1 / rate are dropped (the driver is not flooded)."""
+    watchdog_timeout_s: float = 0.2
+    """Hold position when no valid action arrived for this long."""
+
+    def __post_init__(self) -> None:
+        low, high = np.asarray(self.workspace_low, float), np.asarray(self.workspace_high, float)
+        if low.shape != (3,) or high.shape != (3,) or not np.all(np.isfinite(low)) or not np.all(np.isfinite(high)):
+            raise ValueError("workspace_low/high must be three finite numbers each")
+        if np.any(low >= high):
+            raise ValueError(f"workspace_low {tuple(low)} must be below workspace_high {tuple(high)} on every axis")
+        for name in ("max_step_translation", "max_step_rotation", "max_command_rate_hz", "watchdog_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value}")
+
+
+@dataclass(frozen=True)
+class Pose:
+    position: np.ndarray
+    quaternion: np.ndarray  # x, y, z, w
+
+    @staticmethod
+    def of(position: object, quaternion: object = (0.0, 0.0, 0.0, 1.0)) -> Pose:
+        p = np.asarray(position, dtype=float).reshape(3)
+        q = np.asarray(quaternion, dtype=float).reshape(4)
+        norm = float(np.linalg.norm(q))
+        if not (np.all(np.isfinite(p)) and np.isfinite(norm) and norm > 1e-9):
+            raise ValueError(f"invalid pose: position {p}, quaternion {q}")
+        return Pose(p, q / norm)
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the bridge sends the driver, and why."""
+
+    target: Pose
+    gripper: float
+    hold: bool  # True when this is a hold, not the learner's action
+    clipped: tuple[str, ...] = ()  # which limits changed the action
+    reason: str = ""
+
+
+class ActionError(ValueError):
+    """A malformed action; the bridge holds instead of executing it."""
+
+
+@dataclass
+class SafetyFilter:
+    """Stateful filter between learner actions and driver targets (one per arm)."""
+
+    limits: BridgeLimits = field(default_factory=BridgeLimits)
+    _last_action_time: float | None = None
+    _last_command_time: float | None = None
+    _holding: Pose | None = None
+    _gripper: float = 0.0
+
+    def validate(self, delta: object, gripper: object) -> tuple[np.ndarray, float]:
+        d = np.asarray(delta, dtype=float).reshape(-1) if delta is not None else np.zeros(0)
+        if d.size not in (3, 6):
+            raise ActionError(
+                f"action delta must have 3 (translation) or 6 (translation + rotation) values, got {d.size}"
+            )
+        if not np.all(np.isfinite(d)):
+            raise ActionError(f"action delta has non-finite values: {d.tolist()}")
+        try:
+            g = float(gripper)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise ActionError(f"gripper command {gripper!r} is not a number") from None
+        if not math.isfinite(g):
+            raise ActionError(f"gripper command is not finite: {g}")
+        return d, g
+
+    def act(self, delta: object, gripper: object, measured: Pose, now: float) -> Command | None:
+        """A command for a learner action, or a hold when it is malformed; None when rate-limited."""
+        try:
+            d, g = self.validate(delta, gripper)
+        except ActionError as exc:
+            return self._hold(measured, str(exc))
+        self._last_action_time = now
+        min_interval = 1.0 / self.limits.max_command_rate_hz
+        if self._last_command_time is not None and now - self._last_command_time < min_interval:
+            return None
+        self._last_command_time = now
+        self._holding = None
+        clipped: list[str] = []
+
+        step = np.clip(d[:3], -self.limits.max_step_translation, self.limits.max_step_translation)
+        if not np.array_equal(step, d[:3]):
+            clipped.append("max_step_translation")
+        wanted = measured.position + step
+        low, high = np.asarray(self.limits.workspace_low), np.asarray(self.limits.workspace_high)
+        position = np.clip(wanted, low, high)
+        if not np.array_equal(position, wanted):
+            clipped.append("workspace")
+
+        orientation = measured.quaternion
+        if d.size == 6:
+            rotvec = d[3:]
+            angle = float(np.linalg.norm(rotvec))
+            if angle > self.limits.max_step_rotation:
+                rotvec = rotvec * (self.limits.max_step_rotation / angle)
+                clipped.append("max_step_rotation")
+            orientation = (Rotation.from_rotvec(rotvec) * Rotation.from_quat(measured.quaternion)).as_quat()
+
+        gripper_cmd = float(np.clip(g, 0.0, 1.0))
+        if gripper_cmd != g:
+            clipped.append("gripper_range")
+        self._gripper = gripper_cmd
+        return Command(Pose.of(position, orientation), gripper_cmd, hold=False, clipped=tuple(clipped))
+
+    def check_watchdog(self, measured: Pose, now: float) -> Command | None:
+        """A hold command the first time actions have been missing for longer than the timeout."""
+        if self._holding is not None:
+            return None
+        if self._last_action_time is not None and now - self._last_action_time <= self.limits.watchdog_timeout_s:
+            return None
+        silent = "never received" if self._last_action_time is None else f"{now - self._last_action_time:.3f} s"
+        return self._hold(measured, f"watchdog: no valid action for {silent}")
+
+    def _hold(self, measured: Pose, reason: str) -> Command:
+        if self._holding is None:
+            # Hold exactly where the arm is: moving it anywhere, even into the box, is not a hold.
+            self._holding = measured
+        return Command(self._holding, self._gripper, hold=True, reason=reason)
+
+    @property
+    def holding(self) -> bool:
+        return self._holding is not None
