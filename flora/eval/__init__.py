@@ -1,0 +1,1 @@
+"""Reward-quality evaluation (paper section VI-A): metrics and benchmarks of reward models."""

@@ -1,0 +1,1 @@
+"""Offline reward learning (paper section V)."""
