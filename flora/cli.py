@@ -15,7 +15,6 @@ from collections.abc import Sequence
 COMMAND_MODULES = (
     "flora.commands.demo",
     "flora.commands.info",
-    "flora.commands.program",
 )
 
 

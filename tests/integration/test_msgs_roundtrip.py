@@ -130,3 +130,54 @@ def test_flow_state_converts_back_to_the_same_motion_flow() -> None:
 def test_schema_text_names_missing_types() -> None:
     with pytest.raises(schemas.SchemaNotFoundError, match="no_such_pkg/msg/Nothing"):
         schemas.schema_text("no_such_pkg/msg/Nothing")
+
+
+def test_sensor_messages_round_trip_through_rclpy() -> None:
+    from flora_msgs_py import sensors
+
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 255, size=(6, 5, 3), dtype=np.uint8)
+    depth = rng.uniform(0.3, 2.0, size=(6, 5)).astype(np.float32)
+    depth[0, 0] = np.nan
+    cases = {
+        "rgb": ("sensor_msgs/msg/Image", sensors.rgb_image_fields(rgb, STAMP, "cam")),
+        "32FC1": ("sensor_msgs/msg/Image", sensors.depth_image_fields(depth, STAMP, "cam")),
+        "16UC1": ("sensor_msgs/msg/Image", sensors.depth_image_fields(depth, STAMP, "cam", "16UC1")),
+    }
+    decoded = {}
+    for key, (type_name, fields) in cases.items():
+        msg = convert.to_ros(type_name, fields)
+        back = generate_dynamic(type_name, schemas.schema_text(type_name))[type_name](serialize_message(msg))
+        decoded[key] = (sensors.image_from_msg(msg), sensors.image_from_msg(back))
+    for via_rclpy, via_mcap in decoded.values():
+        np.testing.assert_array_equal(via_rclpy, via_mcap)
+    np.testing.assert_array_equal(decoded["rgb"][0], rgb)
+    np.testing.assert_allclose(decoded["32FC1"][0], depth, equal_nan=True)
+    np.testing.assert_allclose(decoded["16UC1"][0], depth, atol=0.0006, equal_nan=True)  # millimetre steps
+
+    class K:
+        width, height, fx, fy, cx, cy = 5, 6, 100.0, 101.0, 2.0, 2.5
+
+    info = convert.to_ros("sensor_msgs/msg/CameraInfo", sensors.camera_info_fields(K, STAMP, "cam"))
+    assert sensors.intrinsics_from_camera_info(info) == {"fx": 100.0, "fy": 101.0, "cx": 2.0, "cy": 2.5,
+                                                          "width": 5, "height": 6}
+    pose = convert.to_ros("geometry_msgs/msg/PoseStamped",
+                          sensors.pose_stamped_fields([0.5, 0.1, 0.2], [0, 0, 0.6, 0.8], STAMP, "base"))
+    position, quaternion = sensors.pose_from_msg(pose)
+    np.testing.assert_allclose(position, [0.5, 0.1, 0.2])
+    np.testing.assert_allclose(quaternion, [0, 0, 0.6, 0.8])
+    joints = convert.to_ros("sensor_msgs/msg/JointState", sensors.joint_state_fields(["a", "b"], [0.1, -0.2], STAMP))
+    assert list(joints.name) == ["a", "b"] and list(joints.position) == [0.1, -0.2]
+
+
+def test_image_reader_rejects_bad_images() -> None:
+    from types import SimpleNamespace
+
+    from flora_msgs_py import sensors
+
+    short = SimpleNamespace(height=4, width=4, encoding="rgb8", is_bigendian=0, step=12, data=b"\x00" * 10)
+    with pytest.raises(ValueError, match="too short"):
+        sensors.image_from_msg(short)
+    odd = SimpleNamespace(height=1, width=1, encoding="yuv422", is_bigendian=0, step=2, data=b"\x00\x00")
+    with pytest.raises(ValueError, match="unsupported image encoding 'yuv422'"):
+        sensors.image_from_msg(odd)
