@@ -13,4 +13,5 @@ FLORA_MSG_TYPES = (
     "flora_msgs/msg/RewardState",
     "flora_msgs/msg/EpisodeEvent",
     "flora_msgs/msg/Action",
+    "flora_msgs/msg/SimGroundTruth",
 )

@@ -170,6 +170,42 @@ def action_from_msg(msg: Any) -> tuple[np.ndarray, float]:
     return np.asarray(msg.delta, dtype=np.float64), float(msg.gripper)
 
 
+def sim_ground_truth_fields(
+    keypoints: Mapping[str, Sequence[float]],
+    progress: float,
+    stage: int,
+    stage_name: str,
+    success: bool,
+    stamp_ns: int,
+    episode: int,
+    step: int,
+) -> dict:
+    names = list(keypoints)
+    return {
+        "header": header_fields(stamp_ns, "world"),
+        "episode": int(episode),
+        "step": int(step),
+        "keypoint_names": names,
+        "keypoints": np.asarray([keypoints[n] for n in names], dtype=np.float64).reshape(-1).tolist(),
+        "progress": float(progress),
+        "stage": int(stage),
+        "stage_name": stage_name,
+        "success": bool(success),
+    }
+
+
+def sim_ground_truth_from_msg(msg: Any) -> dict[str, Any]:
+    names = list(msg.keypoint_names)
+    points = np.asarray(msg.keypoints, dtype=np.float64).reshape(len(names), 3)
+    return {
+        "keypoints": {n: points[i] for i, n in enumerate(names)},
+        "progress": float(msg.progress),
+        "stage": int(msg.stage),
+        "stage_name": str(msg.stage_name),
+        "success": bool(msg.success),
+    }
+
+
 def to_ros(type_name: str, fields: Mapping[str, Any]) -> Any:
     """Build an rclpy message of ``type_name`` (e.g. ``"flora_msgs/msg/FlowState"``) from a fields dict."""
     msg = ros_message_class(type_name)()

@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RewardState.msg"
   "msg/EpisodeEvent.msg"
   "msg/Action.msg"
+  "msg/SimGroundTruth.msg"
   "srv/ResetEpisode.srv"
   DEPENDENCIES std_msgs
 )
