@@ -15,6 +15,7 @@ from collections.abc import Sequence
 COMMAND_MODULES = (
     "flora.commands.demo",
     "flora.commands.info",
+    "flora.commands.launch",
 )
 
 

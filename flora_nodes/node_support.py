@@ -1,0 +1,76 @@
+"""What every FLORA node shares: parameters from a core dataclass, and a clean ``main``.
+
+STYLE: one dataclass per component documents its fields once; a node declares exactly those
+fields as ROS parameters (same names, same defaults), so ``--ros-args -p name:=value`` and the
+launcher's YAML set them without a second copy of the list.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import sys
+import typing
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+T = TypeVar("T")
+
+
+def _ros_default(value: Any) -> Any:
+    """ROS parameters have no tuples or None: tuples become lists, None an empty string."""
+    if isinstance(value, tuple):
+        return [float(v) if isinstance(v, int | float) and not isinstance(v, bool) else v for v in value]
+    return "" if value is None else value
+
+
+def declare_dataclass_parameters(node: Node, cls: type[T], prefix: str = "", **overrides: Any) -> T:
+    """Declare one parameter per field of ``cls`` and build an instance from their values.
+
+    ``cls`` is a config dataclass whose fields all have defaults. Nested dataclass fields are
+    flattened with dots (``limits.max_step``). ``overrides`` replace defaults, not values set from
+    outside. Invalid values raise the dataclass's own ValueError.
+    """
+    defaults = cls()
+    hints = typing.get_type_hints(cls)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if not f.init or f.name.startswith("_"):
+            continue
+        name = f"{prefix}{f.name}"
+        default = overrides.get(f.name, getattr(defaults, f.name))
+        if dataclasses.is_dataclass(hints.get(f.name)):
+            values[f.name] = declare_dataclass_parameters(node, hints[f.name], prefix=f"{name}.")
+            continue
+        value = node.declare_parameter(name, _ros_default(default)).value
+        if isinstance(default, tuple):
+            value = tuple(value)
+        elif default is None and value == "":
+            value = None
+        values[f.name] = value
+    return cls(**values)
+
+
+def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Init rclpy, spin the node until Ctrl-C or SIGTERM, shut down cleanly; exit code 0 on a normal stop."""
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    rclpy.init(args=list(sys.argv if args is None else args))
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
