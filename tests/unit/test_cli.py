@@ -1,0 +1,46 @@
+"""The `flora` CLI: every subcommand has --help, and the entry point installed by the package runs."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from flora.cli import COMMAND_MODULES, build_parser
+
+
+def subcommands() -> list[str]:
+    parser = build_parser()
+    action = next(a for a in parser._actions if a.dest == "command")
+    return sorted(action.choices)
+
+
+def test_every_command_module_registers_a_subcommand() -> None:
+    assert len(subcommands()) == len(COMMAND_MODULES)
+
+
+@pytest.mark.parametrize("name", subcommands())
+def test_help_of_each_subcommand(name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        build_parser().parse_args([name, "--help"])
+    assert exit_info.value.code == 0
+    assert f"usage: flora {name}" in capsys.readouterr().out
+
+
+def test_installed_console_script_runs() -> None:
+    flora = shutil.which("flora", path=str(Path(sys.executable).parent))
+    assert flora, "the package installs a `flora` console script (make setup)"
+    result = subprocess.run([flora, "info"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "flora" in result.stdout and "rclpy" in result.stdout
+
+
+def test_demo_runs_only_what_exists(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from flora.cli import main
+
+    assert main(["demo", "--out", str(tmp_path / "run")]) == 0
+    out = capsys.readouterr().out
+    assert "not built yet" in out  # says plainly what it could not run
