@@ -1,0 +1,62 @@
+"""The BO inner loop: finds the optimum of known functions, starts at the warm start, survives failures."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flora.learning.bo import BOConfig, maximize_ucb
+
+
+def test_finds_the_maximum_of_a_quadratic_in_the_box() -> None:
+    optimum = np.array([0.3, -1.2, 4.0])
+    low, high = np.array([0.0, -2.0, 2.0]), np.array([1.0, 0.0, 6.0])
+    result = maximize_ucb(lambda x: -float(np.sum(((x - optimum) / (high - low)) ** 2)), low, high,
+                          x0=np.array([0.9, -0.1, 5.5]), config=BOConfig(budget=25, seed=1))
+    assert result.evaluations == 25
+    np.testing.assert_allclose(result.xs[0], [0.9, -0.1, 5.5])  # the warm start comes first
+    assert result.best_value > -0.01
+    assert np.all(result.best_x >= low) and np.all(result.best_x <= high)
+    assert result.best_value == max(result.values)
+
+
+def test_beats_the_warm_start_and_is_deterministic_per_seed() -> None:
+    def bumpy(x: np.ndarray) -> float:
+        return float(np.sin(3 * x[0]) * np.cos(2 * x[1]) - 0.1 * np.sum(x**2))
+
+    runs = [maximize_ucb(bumpy, np.array([-2.0, -2.0]), np.array([2.0, 2.0]), np.array([1.5, 1.5]),
+                         BOConfig(budget=15, seed=7)) for _ in range(2)]
+    assert runs[0].best_value > bumpy(np.array([1.5, 1.5]))
+    np.testing.assert_allclose(np.array(runs[0].xs), np.array(runs[1].xs))
+
+
+def test_failed_evaluations_are_recorded_not_fatal() -> None:
+    def fragile(x: np.ndarray) -> float:
+        if x[0] > 0.7:
+            raise RuntimeError("program raised")
+        if x[0] < 0.1:
+            return math.nan
+        return -abs(x[0] - 0.5)
+
+    result = maximize_ucb(fragile, np.zeros(1), np.ones(1), np.array([0.9]), BOConfig(budget=12, seed=0))
+    assert result.failures and "program raised" in result.failures[0]
+    assert math.isnan(result.values[0])
+    assert abs(result.best_x[0] - 0.5) < 0.1
+
+
+def test_no_parameters_means_one_evaluation() -> None:
+    result = maximize_ucb(lambda x: 1.5, np.zeros(0), np.zeros(0), np.zeros(0), BOConfig(budget=10))
+    assert result.evaluations == 1 and result.best_value == 1.5
+
+
+@pytest.mark.parametrize("kwargs", [{"budget": 0}, {"beta": -1.0}, {"beta": math.inf}])
+def test_bad_config(kwargs: dict) -> None:
+    with pytest.raises(ValueError):
+        BOConfig(**kwargs)
+
+
+def test_bad_bounds() -> None:
+    with pytest.raises(ValueError, match="bad bounds"):
+        maximize_ucb(lambda x: 0.0, np.ones(2), np.zeros(2))
