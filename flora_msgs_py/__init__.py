@@ -14,4 +14,5 @@ FLORA_MSG_TYPES = (
     "flora_msgs/msg/EpisodeEvent",
     "flora_msgs/msg/Action",
     "flora_msgs/msg/SimGroundTruth",
+    "flora_msgs/msg/SuccessSignal",
 )

@@ -170,6 +170,16 @@ def action_from_msg(msg: Any) -> tuple[np.ndarray, float]:
     return np.asarray(msg.delta, dtype=np.float64), float(msg.gripper)
 
 
+def success_signal_fields(success: bool, source: str, stamp_ns: int, episode: int, step: int) -> dict:
+    return {
+        "header": header_fields(stamp_ns),
+        "episode": int(episode),
+        "step": int(step),
+        "success": bool(success),
+        "source": source,
+    }
+
+
 def sim_ground_truth_fields(
     keypoints: Mapping[str, Sequence[float]],
     progress: float,

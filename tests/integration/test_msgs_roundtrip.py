@@ -44,6 +44,7 @@ def example_fields() -> dict[str, dict]:
             convert.EPISODE_END, 4, STAMP, task="box_open", variant="view1", seed=-3, success=True
         ),
         "flora_msgs/msg/Action": convert.action_fields([0.01, -0.02, 0.03, 0.0, 0.0, 0.1], 1.0, STAMP, 4, 17),
+        "flora_msgs/msg/SuccessSignal": convert.success_signal_fields(True, "sim", STAMP, 4, 17),
         "flora_msgs/msg/SimGroundTruth": convert.sim_ground_truth_fields(
             {"tcp": [0.4, 0.0, 0.3], "handle": [0.5, 0.1, 0.12]}, 0.25, 1, "reach", False, STAMP, 4, 17
         ),

@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/EpisodeEvent.msg"
   "msg/Action.msg"
   "msg/SimGroundTruth.msg"
+  "msg/SuccessSignal.msg"
   "srv/ResetEpisode.srv"
   DEPENDENCIES std_msgs
 )
