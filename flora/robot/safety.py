@@ -106,15 +106,20 @@ class SafetyFilter:
             raise ActionError(f"gripper command is not finite: {g}")
         return d, g
 
-    def act(self, delta: object, gripper: object, measured: Pose, now: float) -> Command | None:
-        """A command for a learner action, or a hold when it is malformed; None when rate-limited."""
+    def act(
+        self, delta: object, gripper: object, measured: Pose, now: float, rate_limited: bool = True
+    ) -> Command | None:
+        """A command for a learner action, or a hold when it is malformed; None when rate-limited.
+
+        ``rate_limited=False`` is for lockstep simulation, where wall-clock rate means nothing.
+        """
         try:
             d, g = self.validate(delta, gripper)
         except ActionError as exc:
             return self._hold(measured, str(exc))
         self._last_action_time = now
         min_interval = 1.0 / self.limits.max_command_rate_hz
-        if self._last_command_time is not None and now - self._last_command_time < min_interval:
+        if rate_limited and self._last_command_time is not None and now - self._last_command_time < min_interval:
             return None
         self._last_command_time = now
         self._holding = None

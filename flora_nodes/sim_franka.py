@@ -1,0 +1,198 @@
+"""``sim_franka``: the simulated Franka behind a real arm's driver interface, plus a RealSense-style camera.
+
+Subscribes the equilibrium pose and the gripper joint command (what the bridge sends a real arm),
+publishes colour, depth (32FC1 metres) and camera_info on the RealSense topic names, joint states,
+the measured end-effector pose, the sparse success signal, and the privileged ground truth on
+``/sim/ground_truth/state`` (for benchmarks and tests only). Serves ``ResetEpisode``.
+
+Clock modes: ``lockstep`` advances one control step per command (a pose and the gripper command
+with the same stamp; the gripper may be missing for ``gripper_wait_s``), then renders and
+publishes; ``realtime`` steps at ``rate_hz`` towards the latest target, holding when there is none.
+Frame stamps are simulated time: 1 / control rate per step, increasing across episodes.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from flora.robot.sim_driver import SimArmDriver, SimStep
+from flora.robot.topics import GRIPPER_MAX_WIDTH_M, CameraTopics, DriverTopics, FloraTopics
+from flora_msgs_py import convert, sensors
+from flora_nodes.node_support import declare_dataclass_parameters, run_node
+
+NS_PER_S = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class SimFrankaConfig:
+    """Parameters of the ``sim_franka`` node."""
+
+    task: str = "box_open"
+    variant: str = "default"
+    seed: int = 0
+    image_size: int = 224
+    clock_mode: str = "lockstep"  # "lockstep" or "realtime"
+    rate_hz: float = 10.0  # realtime: control steps (and camera frames) per wall-clock second
+    gripper_wait_s: float = 0.05  # lockstep: wait this long for the gripper command matching a pose
+    camera_frame_id: str = "camera_color_optical_frame"
+    base_frame_id: str = "base"
+    camera: CameraTopics = field(default_factory=CameraTopics)
+    driver: DriverTopics = field(default_factory=DriverTopics)
+    flora: FloraTopics = field(default_factory=FloraTopics)
+
+    def __post_init__(self) -> None:
+        if self.clock_mode not in ("lockstep", "realtime"):
+            raise ValueError(f"clock_mode must be 'lockstep' or 'realtime', got {self.clock_mode!r}")
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
+
+
+class SimFrankaNode(Node):
+    def __init__(self) -> None:
+        super().__init__("sim_franka")
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        self.cfg = declare_dataclass_parameters(self, SimFrankaConfig)
+        from flora.sim import make_env  # after MUJOCO_GL is set
+
+        self.env = make_env(self.cfg.task, self.cfg.variant, image_size=self.cfg.image_size)
+        self.driver = SimArmDriver(self.env)
+        self.episode = 0
+        self.step_ns = int(NS_PER_S / self.env.config.control_hz)
+        self.clock_ns = 0
+        self.episode_over = False
+        self._pending_stamp: int | None = None
+        self._gripper_stamp = -1
+        self._pending_timer = None
+
+        from flora_msgs.msg import SimGroundTruth, SuccessSignal
+        from flora_msgs.srv import ResetEpisode
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import CameraInfo, Image, JointState
+
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        c, d, f = self.cfg.camera, self.cfg.driver, self.cfg.flora
+        self.pub_color = self.create_publisher(Image, c.color, qos)
+        self.pub_depth = self.create_publisher(Image, c.depth, qos)
+        self.pub_info = self.create_publisher(CameraInfo, c.camera_info, qos)
+        self.pub_joints = self.create_publisher(JointState, d.joint_states, qos)
+        self.pub_pose = self.create_publisher(PoseStamped, d.current_pose, qos)
+        self.pub_success = self.create_publisher(SuccessSignal, f.success, qos)
+        self.pub_truth = self.create_publisher(SimGroundTruth, f.ground_truth, qos)
+        self.create_subscription(PoseStamped, d.equilibrium_pose, self.on_target, qos)
+        self.create_subscription(JointState, d.gripper_command, self.on_gripper, qos)
+        self.create_service(ResetEpisode, f.reset_service, self.on_reset)
+        if self.cfg.clock_mode == "realtime":
+            self.create_timer(1.0 / self.cfg.rate_hz, self.advance)
+        self.reset(self.cfg.seed, self.cfg.variant)
+        self.get_logger().info(
+            f"{self.cfg.task}/{self.cfg.variant} in {self.cfg.clock_mode} mode, {self.cfg.image_size} px; "
+            f"commands on {d.equilibrium_pose}, frames on {c.color}"
+        )
+
+    # --- episodes -------------------------------------------------------------------------------
+    def reset(self, seed: int, variant: str) -> SimStep:
+        step = self.driver.reset(seed=seed, variant=variant or "default")
+        self.episode += 1
+        self.episode_over = False
+        self._pending_stamp = None
+        self.clock_ns += NS_PER_S  # a gap between episodes keeps stamps unique and increasing
+        self.publish(step)
+        return step
+
+    def on_reset(self, request, response):
+        if request.task and request.task != self.cfg.task:
+            response.ok = False
+            response.message = f"this sim runs {self.cfg.task!r}; start another node for {request.task!r}"
+            return response
+        try:
+            self.reset(int(request.seed), request.variant)
+        except ValueError as exc:  # unknown variant: say so, keep the current episode
+            response.ok, response.message = False, str(exc)
+            return response
+        response.ok, response.episode = True, self.episode
+        response.message = f"episode {self.episode}: {self.cfg.task}/{request.variant or 'default'} seed {request.seed}"
+        self.get_logger().info(response.message)
+        return response
+
+    # --- commands -------------------------------------------------------------------------------
+    def on_target(self, msg) -> None:
+        position, quaternion = sensors.pose_from_msg(msg)
+        try:
+            self.driver.set_target(position, quaternion)
+        except ValueError as exc:
+            self.get_logger().warning(f"ignoring target: {exc}; holding")
+            return
+        if self.cfg.clock_mode != "lockstep":
+            return
+        self._pending_stamp = convert.stamp_ns_of(msg)
+        if self._gripper_stamp >= self._pending_stamp:
+            self.advance()
+        elif self._pending_timer is None:
+            self._pending_timer = self.create_timer(self.cfg.gripper_wait_s, self._gripper_timeout)
+
+    def on_gripper(self, msg) -> None:
+        if len(msg.position) != 1 or not np.isfinite(msg.position[0]):
+            self.get_logger().warning(f"ignoring gripper command {list(msg.position)}: expected one finite width")
+            return
+        self.driver.set_gripper(1.0 - float(msg.position[0]) / GRIPPER_MAX_WIDTH_M)
+        self._gripper_stamp = convert.stamp_ns_of(msg)
+        if self.cfg.clock_mode == "lockstep" and self._pending_stamp is not None \
+                and self._gripper_stamp >= self._pending_stamp:
+            self.advance()
+
+    def _gripper_timeout(self) -> None:
+        if self._pending_stamp is not None:
+            self.advance()  # the pose alone: the gripper keeps its last command
+
+    def advance(self) -> None:
+        if self._pending_timer is not None:
+            self._pending_timer.cancel()
+            self.destroy_timer(self._pending_timer)
+            self._pending_timer = None
+        self._pending_stamp = None
+        if self.episode_over and self.cfg.clock_mode == "lockstep":
+            return  # the episode ended: hold until the next reset
+        # In realtime the arm and camera run on, like hardware: episodes are the learner's business.
+        step = self.driver.step()
+        self.episode_over = step.terminated or step.truncated
+        self.publish(step)
+
+    # --- output ---------------------------------------------------------------------------------
+    def publish(self, step: SimStep) -> None:
+        self.clock_ns += self.step_ns
+        stamp, cam, base = self.clock_ns, self.cfg.camera_frame_id, self.cfg.base_frame_id
+        obs, info = step.obs, step.info
+        to_ros = convert.to_ros
+        self.pub_color.publish(to_ros("sensor_msgs/msg/Image", sensors.rgb_image_fields(obs["rgb"], stamp, cam)))
+        self.pub_depth.publish(to_ros("sensor_msgs/msg/Image", sensors.depth_image_fields(obs["depth"], stamp, cam)))
+        self.pub_info.publish(to_ros("sensor_msgs/msg/CameraInfo",
+                                     sensors.camera_info_fields(self.env.camera_intrinsics(), stamp, cam)))
+        names = [f"joint{i + 1}" for i in range(len(obs["joint_pos"]))] + ["gripper_width"]
+        positions = [*obs["joint_pos"].tolist(), float(obs["gripper_width"][0])]
+        joints = sensors.joint_state_fields(names, positions, stamp)
+        self.pub_joints.publish(to_ros("sensor_msgs/msg/JointState", joints))
+        pose = self.driver.measured()
+        self.pub_pose.publish(to_ros("geometry_msgs/msg/PoseStamped",
+                                     sensors.pose_stamped_fields(pose.position, pose.quaternion, stamp, base)))
+        self.pub_success.publish(to_ros("flora_msgs/msg/SuccessSignal", convert.success_signal_fields(
+            step.success, "sim", stamp, self.episode, step.step)))
+        truth = info["ground_truth"]
+        self.pub_truth.publish(to_ros("flora_msgs/msg/SimGroundTruth", convert.sim_ground_truth_fields(
+            truth["keypoints"], truth["progress"], truth["stage"], truth["stage_name"], step.success, stamp,
+            self.episode, step.step)))
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def main() -> int:
+    return run_node(SimFrankaNode)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

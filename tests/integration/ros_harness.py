@@ -1,0 +1,73 @@
+"""An rclpy participant inside the test process (in the test's private domain), to talk to nodes under test."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from launch_scripts.launcher import Graph, GraphLauncher
+
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class TestParticipant:
+    __test__ = False  # not a test class, despite the name
+    """A node of our own: subscribe and record, publish, call services, spin until a condition holds."""
+
+    def __init__(self, domain_id: int, name: str = "test_participant") -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.received: dict[str, list[Any]] = {}
+
+    def record(self, msg_type: type, topic: str) -> list[Any]:
+        messages = self.received.setdefault(topic, [])
+        self.node.create_subscription(msg_type, topic, messages.append, RELIABLE)
+        return messages
+
+    def publisher(self, msg_type: type, topic: str):
+        return self.node.create_publisher(msg_type, topic, RELIABLE)
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def call(self, srv_type: type, name: str, request: Any, timeout_s: float = 20.0) -> Any:
+        client = self.node.create_client(srv_type, name)
+        self.spin_until(lambda: client.service_is_ready(), timeout_s, f"service {name}")
+        future = client.call_async(request)
+        self.spin_until(future.done, timeout_s, f"a reply from {name}")
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def launch(nodes: list[dict], log_dir, ros_env: dict) -> GraphLauncher:
+    """Start a graph of real node processes in the test's domain (the caller stops it)."""
+    launcher = GraphLauncher(Graph.from_dict({"nodes": nodes}), log_dir, domain_id=int(ros_env["ROS_DOMAIN_ID"]),
+                             echo=False)
+    launcher.start()
+    return launcher
+
+
+def node_log(launcher: GraphLauncher, name: str) -> str:
+    return (launcher.log_dir / f"{name}.log").read_text()

@@ -1,0 +1,178 @@
+"""sim_franka + franka_bridge as real processes over DDS: actions move the sim arm, safety holds.
+
+The test process plays the learner: it publishes flora_msgs/Action and watches the driver topics.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flora.robot.safety import BridgeLimits
+from flora_msgs_py import convert, sensors
+from tests.integration.ros_harness import TestParticipant, launch, node_log
+
+pytestmark = pytest.mark.slow
+LIMITS = BridgeLimits()
+
+
+def graph(clock_mode: str, **sim: object) -> list[dict]:
+    return [
+        {"name": "sim_franka", "module": "flora_nodes.sim_franka",
+         "parameters": {"task": "box_open", "clock_mode": clock_mode, "image_size": 64, **sim}},
+        {"name": "franka_bridge", "module": "flora_nodes.franka_bridge", "parameters": {"clock_mode": clock_mode}},
+    ]
+
+
+class Learner:
+    """The learner's side of the bridge: actions out, measured poses in."""
+
+    def __init__(self, participant: TestParticipant) -> None:
+        from flora_msgs.msg import Action
+        from geometry_msgs.msg import PoseStamped
+
+        self.p = participant
+        self.poses = participant.record(PoseStamped, "/franka_robot_state_broadcaster/current_pose")
+        self.actions = participant.publisher(Action, "/flora/action")
+        self.step = 0
+
+    def wait_ready(self, seed: int = 0) -> None:
+        """Wait until sim and bridge see each other and us, then reset: its first frame reaches everyone."""
+        from flora_msgs.srv import ResetEpisode
+
+        node = self.p.node
+        pose_topic = "/franka_robot_state_broadcaster/current_pose"
+        self.p.spin_until(lambda: node.count_publishers(pose_topic) >= 1 and node.count_subscribers(pose_topic) >= 2
+                          and self.actions.get_subscription_count() >= 1, 60, "sim and bridge to come up")
+        self.p.spin_for(0.3)  # matching is symmetric but not simultaneous
+        reply = self.p.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=seed))
+        assert reply.ok, reply.message
+        self.p.spin_until(lambda: bool(self.poses), 20, "the first frame of the episode")
+
+    def position(self) -> np.ndarray:
+        return sensors.pose_from_msg(self.poses[-1])[0]
+
+    def act(self, delta: list[float], gripper: float = 0.0, expect_step: bool = True) -> None:
+        """Send one action stamped with the latest frame; in lockstep wait for the frame it causes."""
+        count = len(self.poses)
+        self.step += 1
+        stamp = convert.stamp_ns_of(self.poses[-1])
+        self.actions.publish(convert.to_ros("flora_msgs/msg/Action",
+                                            convert.action_fields(delta, gripper, stamp, 1, self.step)))
+        if expect_step:
+            self.p.spin_until(lambda: len(self.poses) > count, 20, f"the frame after action {self.step}")
+
+
+@pytest.fixture
+def participant(ros_env: dict):
+    p = TestParticipant(int(ros_env["ROS_DOMAIN_ID"]))
+    yield p
+    p.close()
+
+
+def test_actions_move_the_arm_and_bad_actions_hold(tmp_path: Path, ros_env: dict, participant) -> None:
+    launcher = launch(graph("lockstep"), tmp_path / "logs", ros_env)
+    try:
+        learner = Learner(participant)
+        learner.wait_ready()
+        start = learner.position()
+        for _ in range(5):
+            learner.act([0.01, 0.0, 0.0])
+        moved = learner.position() - start
+        # Each delta is relative to the measured pose, which lags the target a little: 5 × 1 cm gives 3–5 cm.
+        assert 0.025 < moved[0] < 0.055 and abs(moved[1]) < 0.005 and abs(moved[2]) < 0.005, moved
+
+        # Malformed actions: rejected by the bridge, the sim steps with a hold, the arm stays.
+        before = learner.position()
+        learner.act([float("nan"), 0.0, 0.0])
+        learner.act([0.01, 0.0])
+        np.testing.assert_allclose(learner.position(), before, atol=0.002)
+        log = node_log(launcher, "franka_bridge")
+        assert "non-finite" in log and "3 (translation) or 6" in log
+
+        # Out of the workspace: pushed along +x for many steps, the arm stops at the box, never beyond.
+        for _ in range(20):
+            learner.act([0.03, 0.0, 0.0])
+        xs = [sensors.pose_from_msg(m)[0][0] for m in learner.poses]
+        assert max(xs) <= LIMITS.workspace_high[0] + 0.005
+        assert learner.position()[0] > LIMITS.workspace_high[0] - 0.01
+        assert "clipped by" in node_log(launcher, "franka_bridge")
+        assert launcher.poll() is None
+    finally:
+        launcher.stop()
+
+
+ACTION_STREAMER = """
+import sys, time, rclpy
+from flora_msgs.msg import Action
+from flora_msgs_py import convert
+rclpy.init(domain_id=int(sys.argv[1]))
+node = rclpy.create_node("doomed_learner")
+pub = node.create_publisher(Action, "/flora/action", 10)
+step = 0
+while True:
+    step += 1
+    pub.publish(convert.to_ros("flora_msgs/msg/Action", convert.action_fields([0.02, 0.0, 0.0], 0.0, 0, 1, step)))
+    rclpy.spin_once(node, timeout_sec=0.05)
+"""
+
+
+def test_killed_learner_makes_the_arm_hold_within_the_watchdog_time(tmp_path: Path, ros_env: dict,
+                                                                     participant) -> None:
+    from geometry_msgs.msg import PoseStamped
+
+    launcher = launch(graph("realtime", rate_hz=20.0), tmp_path / "logs", ros_env)
+    streamer = None
+    try:
+        poses = participant.record(PoseStamped, "/franka_robot_state_broadcaster/current_pose")
+        participant.spin_until(lambda: len(poses) > 5, 60, "the realtime sim")  # realtime: frames keep coming
+        streamer = subprocess.Popen([sys.executable, "-c", ACTION_STREAMER, ros_env["ROS_DOMAIN_ID"]], env=ros_env)
+        participant.spin_until(lambda: len(poses) > 5 and _moving(poses), 60, "the arm moving under the streamer")
+        streamer.send_signal(signal.SIGKILL)
+        streamer.wait(timeout=10)
+        killed_at = time.monotonic()
+        participant.spin_for(LIMITS.watchdog_timeout_s + 0.3)  # watchdog time plus a few 20 Hz sim steps
+        settled = sensors.pose_from_msg(poses[-1])[0]
+        participant.spin_for(1.0)
+        assert time.monotonic() - killed_at < 5
+        drift = np.linalg.norm(sensors.pose_from_msg(poses[-1])[0] - settled)
+        assert drift < 0.003, f"arm kept moving {drift:.4f} m after the learner died"
+        assert "watchdog: no valid action" in node_log(launcher, "franka_bridge")
+    finally:
+        if streamer is not None and streamer.poll() is None:
+            streamer.kill()
+        launcher.stop()
+
+
+def _moving(poses: list) -> bool:
+    recent = [sensors.pose_from_msg(m)[0] for m in poses[-4:]]
+    return len(recent) == 4 and recent[-1][0] - recent[0][0] > 0.01
+
+
+def test_reset_service_and_bad_names(tmp_path: Path, ros_env: dict, participant) -> None:
+    from flora_msgs.srv import ResetEpisode
+
+    launcher = launch(graph("lockstep"), tmp_path / "logs", ros_env)
+    try:
+        ok = participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=3, variant="view1"))
+        assert ok.ok and ok.episode == 2, ok.message
+        bad = participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=3, variant="nope"))
+        assert not bad.ok and "nope" in bad.message
+        other = participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(task="peg_insert"))
+        assert not other.ok and "peg_insert" in other.message
+        assert launcher.poll() is None
+    finally:
+        launcher.stop()
+    bad_launch = launch([{"name": "sim_franka", "module": "flora_nodes.sim_franka",
+                          "parameters": {"task": "no_such_task"}}], tmp_path / "bad", ros_env)
+    try:
+        failure = bad_launch.wait(timeout_s=60)
+        assert failure is not None and "unknown task 'no_such_task'" in failure
+    finally:
+        bad_launch.stop()
