@@ -14,6 +14,9 @@ Frame stamps are simulated time: 1 / control rate per step, increasing across ep
 from __future__ import annotations
 
 import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco: headless rendering
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +25,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from flora.robot.sim_driver import SimArmDriver, SimStep
 from flora.robot.topics import GRIPPER_MAX_WIDTH_M, CameraTopics, DriverTopics, FloraTopics
+from flora.sim.record import Topics, sim_frame_messages
 from flora_msgs_py import convert, sensors
 from flora_nodes.node_support import declare_dataclass_parameters, run_node
 
@@ -39,8 +43,6 @@ class SimFrankaConfig:
     clock_mode: str = "lockstep"  # "lockstep" or "realtime"
     rate_hz: float = 10.0  # realtime: control steps (and camera frames) per wall-clock second
     gripper_wait_s: float = 0.05  # lockstep: wait this long for the gripper command matching a pose
-    camera_frame_id: str = "camera_color_optical_frame"
-    base_frame_id: str = "base"
     camera: CameraTopics = field(default_factory=CameraTopics)
     driver: DriverTopics = field(default_factory=DriverTopics)
     flora: FloraTopics = field(default_factory=FloraTopics)
@@ -55,9 +57,8 @@ class SimFrankaConfig:
 class SimFrankaNode(Node):
     def __init__(self) -> None:
         super().__init__("sim_franka")
-        os.environ.setdefault("MUJOCO_GL", "egl")
         self.cfg = declare_dataclass_parameters(self, SimFrankaConfig)
-        from flora.sim import make_env  # after MUJOCO_GL is set
+        from flora.sim import make_env
 
         self.env = make_env(self.cfg.task, self.cfg.variant, image_size=self.cfg.image_size)
         self.driver = SimArmDriver(self.env)
@@ -69,22 +70,16 @@ class SimFrankaNode(Node):
         self._gripper_stamp = -1
         self._pending_timer = None
 
-        from flora_msgs.msg import SimGroundTruth, SuccessSignal
         from flora_msgs.srv import ResetEpisode
         from geometry_msgs.msg import PoseStamped
-        from sensor_msgs.msg import CameraInfo, Image, JointState
+        from sensor_msgs.msg import JointState
 
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         c, d, f = self.cfg.camera, self.cfg.driver, self.cfg.flora
-        self.pub_color = self.create_publisher(Image, c.color, qos)
-        self.pub_depth = self.create_publisher(Image, c.depth, qos)
-        self.pub_info = self.create_publisher(CameraInfo, c.camera_info, qos)
-        self.pub_joints = self.create_publisher(JointState, d.joint_states, qos)
-        self.pub_pose = self.create_publisher(PoseStamped, d.current_pose, qos)
-        self.pub_success = self.create_publisher(SuccessSignal, f.success, qos)
-        self.pub_truth = self.create_publisher(SimGroundTruth, f.ground_truth, qos)
-        self.create_subscription(PoseStamped, d.equilibrium_pose, self.on_target, qos)
-        self.create_subscription(JointState, d.gripper_command, self.on_gripper, qos)
+        self.topics = Topics(camera=c, driver=d, flora=f)
+        self._frame_publishers: dict[str, object] = {}  # created on first use, from the frame's own list
+        self.create_subscription(PoseStamped, d.equilibrium_pose, self.on_target, self.qos)
+        self.create_subscription(JointState, d.gripper_command, self.on_gripper, self.qos)
         self.create_service(ResetEpisode, f.reset_service, self.on_reset)
         if self.cfg.clock_mode == "realtime":
             self.create_timer(1.0 / self.cfg.rate_hz, self.advance)
@@ -164,27 +159,15 @@ class SimFrankaNode(Node):
 
     # --- output ---------------------------------------------------------------------------------
     def publish(self, step: SimStep) -> None:
+        """Publish one frame: the same messages `flora sim record` writes to bags."""
         self.clock_ns += self.step_ns
-        stamp, cam, base = self.clock_ns, self.cfg.camera_frame_id, self.cfg.base_frame_id
-        obs, info = step.obs, step.info
-        to_ros = convert.to_ros
-        self.pub_color.publish(to_ros("sensor_msgs/msg/Image", sensors.rgb_image_fields(obs["rgb"], stamp, cam)))
-        self.pub_depth.publish(to_ros("sensor_msgs/msg/Image", sensors.depth_image_fields(obs["depth"], stamp, cam)))
-        self.pub_info.publish(to_ros("sensor_msgs/msg/CameraInfo",
-                                     sensors.camera_info_fields(self.env.camera_intrinsics(), stamp, cam)))
-        names = [f"joint{i + 1}" for i in range(len(obs["joint_pos"]))] + ["gripper_width"]
-        positions = [*obs["joint_pos"].tolist(), float(obs["gripper_width"][0])]
-        joints = sensors.joint_state_fields(names, positions, stamp)
-        self.pub_joints.publish(to_ros("sensor_msgs/msg/JointState", joints))
-        pose = self.driver.measured()
-        self.pub_pose.publish(to_ros("geometry_msgs/msg/PoseStamped",
-                                     sensors.pose_stamped_fields(pose.position, pose.quaternion, stamp, base)))
-        self.pub_success.publish(to_ros("flora_msgs/msg/SuccessSignal", convert.success_signal_fields(
-            step.success, "sim", stamp, self.episode, step.step)))
-        truth = info["ground_truth"]
-        self.pub_truth.publish(to_ros("flora_msgs/msg/SimGroundTruth", convert.sim_ground_truth_fields(
-            truth["keypoints"], truth["progress"], truth["stage"], truth["stage_name"], step.success, stamp,
-            self.episode, step.step)))
+        frame = sim_frame_messages(step.obs, step.info, self.env, self.clock_ns, self.episode, step.step, self.topics)
+        for topic, type_name, fields in frame:
+            publisher = self._frame_publishers.get(topic)
+            if publisher is None:
+                publisher = self.create_publisher(convert.ros_message_class(type_name), topic, self.qos)
+                self._frame_publishers[topic] = publisher
+            publisher.publish(convert.to_ros(type_name, fields))
 
     def close(self) -> None:
         self.env.close()

@@ -135,6 +135,7 @@ class GraphLauncher:
         self.echo = echo
         self.nodes: list[_RunningNode] = []
         self.failure: str | None = None
+        self.stopping = False  # nodes exiting after stop() are not failures
 
     def start(self) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -154,7 +155,7 @@ class GraphLauncher:
         """None while every required node runs; otherwise what went wrong (also kept in ``failure``)."""
         for node in self.nodes:
             code = node.process.poll()
-            if code is not None and node.spec.required and self.failure is None:
+            if code is not None and node.spec.required and self.failure is None and not self.stopping:
                 node.join_output()
                 tail = "\n    ".join(node.tail) or "(no output)"
                 self.failure = f"node '{node.spec.name}' exited with code {code}; its last lines:\n    {tail}"
@@ -168,6 +169,7 @@ class GraphLauncher:
         return self.failure
 
     def stop(self) -> None:
+        self.stopping = True
         alive = [n for n in self.nodes if n.process.poll() is None]
         for sig, grace in ((signal.SIGINT, STOP_GRACE_S), (signal.SIGTERM, STOP_GRACE_S), (signal.SIGKILL, 2.0)):
             for node in alive:

@@ -27,6 +27,12 @@ class TestParticipant:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.received: dict[str, list[Any]] = {}
+        self.launchers: list[GraphLauncher] = []
+
+    def watch(self, launcher: GraphLauncher) -> GraphLauncher:
+        """Fail waits at once (naming the node) when a required node of this graph dies."""
+        self.launchers.append(launcher)
+        return launcher
 
     def record(self, msg_type: type, topic: str) -> list[Any]:
         messages = self.received.setdefault(topic, [])
@@ -39,6 +45,9 @@ class TestParticipant:
     def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
         while not condition():
+            for launcher in self.launchers:
+                if launcher.poll():
+                    raise RuntimeError(f"while waiting for {what}: {launcher.failure}")
             if time.monotonic() > deadline:
                 raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.02)

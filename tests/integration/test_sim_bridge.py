@@ -77,7 +77,7 @@ def participant(ros_env: dict):
 
 
 def test_actions_move_the_arm_and_bad_actions_hold(tmp_path: Path, ros_env: dict, participant) -> None:
-    launcher = launch(graph("lockstep"), tmp_path / "logs", ros_env)
+    launcher = participant.watch(launch(graph("lockstep"), tmp_path / "logs", ros_env))
     try:
         learner = Learner(participant)
         learner.wait_ready()
@@ -127,7 +127,7 @@ def test_killed_learner_makes_the_arm_hold_within_the_watchdog_time(tmp_path: Pa
                                                                      participant) -> None:
     from geometry_msgs.msg import PoseStamped
 
-    launcher = launch(graph("realtime", rate_hz=20.0), tmp_path / "logs", ros_env)
+    launcher = participant.watch(launch(graph("realtime", rate_hz=20.0), tmp_path / "logs", ros_env))
     streamer = None
     try:
         poses = participant.record(PoseStamped, "/franka_robot_state_broadcaster/current_pose")
@@ -158,7 +158,7 @@ def _moving(poses: list) -> bool:
 def test_reset_service_and_bad_names(tmp_path: Path, ros_env: dict, participant) -> None:
     from flora_msgs.srv import ResetEpisode
 
-    launcher = launch(graph("lockstep"), tmp_path / "logs", ros_env)
+    launcher = participant.watch(launch(graph("lockstep"), tmp_path / "logs", ros_env))
     try:
         ok = participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=3, variant="view1"))
         assert ok.ok and ok.episode == 2, ok.message
