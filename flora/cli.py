@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -16,6 +17,7 @@ COMMAND_MODULES = (
     "flora.commands.demo",
     "flora.commands.info",
     "flora.commands.launch",
+    "flora.commands.sim",
 )
 
 
@@ -32,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # Headless by default: MuJoCo picks its OpenGL back end when it first renders.
+    os.environ.setdefault("MUJOCO_GL", "egl")
     args = build_parser().parse_args(argv)
     try:
         return int(args.run(args) or 0)
