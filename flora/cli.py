@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "flora.commands.demo",
     "flora.commands.info",
     "flora.commands.launch",
+    "flora.commands.program",
     "flora.commands.sim",
 )
 

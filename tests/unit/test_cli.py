@@ -44,3 +44,28 @@ def test_demo_runs_only_what_exists(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["demo", "--demos", "2", "--out", str(tmp_path / "run")]) == 0
     out = capsys.readouterr().out
     assert "not built yet" in out  # says plainly what it could not run
+
+
+def test_program_check_accepts_valid_and_names_the_problem(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import yaml
+
+    from flora.cli import main
+    from flora.potential import ParameterSpec, PotentialProgram
+
+    program = PotentialProgram(
+        "reach",
+        "def potential(o_t, o_0, theta):\n"
+        '    return progress(distance(o_t, "gripper", "object"), theta["d0"], 0.0), 0\n',
+        (ParameterSpec("d0", 0.05, 0.5, 0.2),),
+    )
+    good, bad = tmp_path / "good.yaml", tmp_path / "bad.yaml"
+    good.write_text(yaml.safe_dump(program.to_dict()))
+    bad.write_text(yaml.safe_dump({**program.to_dict(), "source": "import os\n" + program.source}))
+    assert main(["program", "check", str(good)]) == 0
+    assert "program 'reach' OK" in capsys.readouterr().out
+    assert main(["program", "check", str(bad)]) == 1
+    assert "import is not allowed" in capsys.readouterr().out
+    assert main(["program", "primitives"]) == 0
+    assert "distance(" in capsys.readouterr().out
