@@ -1,0 +1,77 @@
+"""Episode scoring: the program runs per frame with o_0 fixed, PBRS-MS shapes it, failures are marked, not fatal."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from flora.artifact import RewardArtifact
+from flora.potential import ParameterSpec, PotentialProgram
+from flora.reward import EpisodePotential, score_episode
+from flora.shaping import shape_trajectory
+from tests.builders import make_flow
+
+REACH = """
+def potential(o_t, o_0, theta):
+    d = distance(o_t, "gripper", "object")
+    d0 = distance(o_0, "gripper", "object")
+    return progress(d, d0, theta["goal"]), 0
+"""
+FRAGILE = """
+def potential(o_t, o_0, theta):
+    d = distance(o_t, "gripper", "object")
+    if d < theta["goal"] + 0.05:
+        return np.nan, 0
+    return 1.0 - d, 0
+"""
+
+
+def artifact(source: str) -> RewardArtifact:
+    program = PotentialProgram("reach", source, (ParameterSpec("goal", 0.0, 0.2, 0.02),))
+    return RewardArtifact(program=program, theta={"goal": 0.02}, gamma=0.99, num_milestones=4, phi_max=1.0,
+                          bonuses=0.25, roi_spec={"names": ["gripper", "object"]})
+
+
+def approach(steps: int) -> list:
+    return [make_flow({"gripper": [0.4 - 0.4 * t / (steps - 1) + 0.02, 0.0, 0.1], "object": [0.0, 0.0, 0.1]})
+            for t in range(steps)]
+
+
+def test_scores_match_the_program_and_pbrs_ms_exactly() -> None:
+    flows, art = approach(11), artifact(REACH)
+    rows = score_episode(art, flows, [False] * 10 + [True])
+    assert [r.step for r in rows] == list(range(11))
+    potentials = [r.potential for r in rows]
+    assert potentials[0] == pytest.approx(0.0) and potentials[-1] > 0.95
+    assert all(b >= a for a, b in itertools.pairwise(potentials))  # approaching: monotone
+    expected = shape_trajectory(art.shaping_config(), potentials, env_rewards=[0.0] * 9 + [1.0], terminal_last=True)
+    np.testing.assert_allclose([r.reward for r in rows[1:]], expected["reward"])
+    assert [r.milestone for r in rows[1:]] == expected["milestone"].tolist()
+    assert rows[-1].env_reward == 1.0 and all(r.valid for r in rows)
+
+
+def test_scoring_stops_at_the_terminal_success() -> None:
+    rows = score_episode(artifact(REACH), approach(8), [False, False, False, True, True, True, True, True])
+    assert len(rows) == 4
+
+
+def test_a_failing_program_keeps_the_last_valid_potential_and_says_why() -> None:
+    rows = score_episode(artifact(FRAGILE), approach(11), [False] * 11)
+    bad = [r for r in rows if not r.valid]
+    assert bad, "the program returns NaN near the object"
+    assert all("NaN" in r.error for r in bad)
+    last_good = [r for r in rows if r.valid][-1]
+    assert all(r.potential == last_good.potential for r in bad)
+    assert all(np.isfinite(r.reward) for r in rows)
+
+
+def test_potential_needs_a_first_frame() -> None:
+    with pytest.raises(RuntimeError, match="start"):
+        EpisodePotential(artifact(REACH))(approach(2)[0])
+
+
+def test_mismatched_lengths() -> None:
+    with pytest.raises(ValueError, match="2 flows but 1 success"):
+        score_episode(artifact(REACH), approach(2), [False])
