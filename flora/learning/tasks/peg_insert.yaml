@@ -1,0 +1,16 @@
+task: peg_insert
+description: >
+  A peg lies on the table next to a block with a tight hole (a few millimetres of clearance).
+  Grasp the peg, carry it above the hole, align it and insert it down into the hole to the
+  required depth.
+# gripper: the robot's fingers; object: the peg; target: the block with the hole (fixed).
+rois: [gripper, object, target]
+subtasks:
+  - name: reach_peg
+    description: "move the open gripper to the peg and close it on the peg"
+  - name: carry_peg
+    description: "lift the peg and carry it above the hole, aligned with it"
+  - name: insert
+    description: "lower the peg into the hole"
+  - name: inserted
+    description: "the peg is inside the hole to the required depth"
