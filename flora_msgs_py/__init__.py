@@ -15,4 +15,5 @@ FLORA_MSG_TYPES = (
     "flora_msgs/msg/Action",
     "flora_msgs/msg/SimGroundTruth",
     "flora_msgs/msg/SuccessSignal",
+    "flora_msgs/msg/RgbdFrame",
 )

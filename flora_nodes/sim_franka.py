@@ -110,6 +110,8 @@ class SimFrankaNode(Node):
             response.ok, response.message = False, str(exc)
             return response
         response.ok, response.episode = True, self.episode
+        stamp = convert.stamp_fields(self.clock_ns)  # the frame reset() just published
+        response.first_frame_stamp.sec, response.first_frame_stamp.nanosec = stamp["sec"], stamp["nanosec"]
         response.message = f"episode {self.episode}: {self.cfg.task}/{request.variant or 'default'} seed {request.seed}"
         self.get_logger().info(response.message)
         return response

@@ -162,6 +162,7 @@ def test_reset_service_and_bad_names(tmp_path: Path, ros_env: dict, participant)
     try:
         ok = participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=3, variant="view1"))
         assert ok.ok and ok.episode == 2, ok.message
+        assert ok.first_frame_stamp.sec > 0  # the first frame of the episode, for EpisodeEvent START
         bad = participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=3, variant="nope"))
         assert not bad.ok and "nope" in bad.message
         other = participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(task="peg_insert"))

@@ -4,6 +4,8 @@ project(flora_msgs)
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
+find_package(sensor_msgs REQUIRED)
+find_package(builtin_interfaces REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RoiArray.msg"
@@ -14,8 +16,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Action.msg"
   "msg/SimGroundTruth.msg"
   "msg/SuccessSignal.msg"
+  "msg/RgbdFrame.msg"
   "srv/ResetEpisode.srv"
-  DEPENDENCIES std_msgs
+  DEPENDENCIES std_msgs sensor_msgs builtin_interfaces
 )
 
 ament_export_dependencies(rosidl_default_runtime)
