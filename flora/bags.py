@@ -24,8 +24,9 @@ from mcap.exceptions import EndOfFile, InvalidMagic, McapError
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
+from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
-from mcap_ros2.writer import Writer as Ros2Writer
 
 from flora_msgs_py.schemas import schema_name, schema_text
 
@@ -47,7 +48,11 @@ class BagMessage:
 
 
 class BagWriter:
-    """Writes one MCAP bag. Use as a context manager; ``close`` writes the summary and index."""
+    """Writes one MCAP bag. Use as a context manager; ``close`` writes the summary and index.
+
+    ``write`` takes a message as a field dict and encodes it; ``write_serialized`` takes CDR bytes
+    as rclpy delivers them (``raw=True`` subscriptions), so the recorder node copies without decoding.
+    """
 
     def __init__(
         self,
@@ -58,25 +63,23 @@ class BagWriter:
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            codec = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[
-                compression
-            ]
-        except KeyError:
-            raise BagError(f"{self.path}: unknown compression {compression!r} (zstd, lz4, none)") from None
+        codecs = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        if compression not in codecs:
+            raise BagError(f"{self.path}: unknown compression {compression!r} (zstd, lz4, none)")
         self._stream: IO[bytes] = _FlushingFile(self.path.open("wb"), chunk_size)
-        self._writer = Ros2Writer(self._stream, chunk_size=chunk_size, compression=codec)
-        self._schemas: dict[str, Any] = {}
-        self._channels: dict[str, str] = {}
+        self._writer: McapWriter | None = McapWriter(self._stream, chunk_size=chunk_size,
+                                                     compression=codecs[compression])
+        self._writer.start(profile="ros2", library="flora-ros")
+        self._schemas: dict[str, int] = {}
+        self._encoders: dict[str, Any] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
         self.message_count = 0
         for name, data in (metadata or {}).items():
             self.add_metadata(name, data)
 
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """A named string→string record (values that are not strings are stored as JSON)."""
-        self._writer.add_metadata(
-            name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
-        )
+        self._open().add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in data.items()})
 
     def write(
         self,
@@ -86,18 +89,34 @@ class BagWriter:
         log_time_ns: int,
         publish_time_ns: int | None = None,
     ) -> None:
-        if topic in self._channels and self._channels[topic] != type_name:
-            raise BagError(f"{self.path}: topic {topic} is {self._channels[topic]}, not {type_name}")
-        schema = self._schemas.get(type_name)
-        if schema is None:
-            schema = self._writer.register_msgdef(schema_name(type_name), schema_text(type_name))
-            self._schemas[type_name] = schema
-        self._channels[topic] = type_name
-        self._writer.write_message(
-            topic, schema, dict(fields), log_time=int(log_time_ns),
-            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
-        )
+        encoder = self._encoders.get(type_name)
+        if encoder is None:
+            encoder = serialize_dynamic(schema_name(type_name), schema_text(type_name))[schema_name(type_name)]
+            self._encoders[type_name] = encoder
+        self.write_serialized(topic, type_name, encoder(dict(fields)), log_time_ns, publish_time_ns)
+
+    def write_serialized(
+        self, topic: str, type_name: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None
+    ) -> None:
+        writer = self._open()
+        channel = self._channels.get(topic)
+        if channel is None:
+            schema_id = self._schemas.get(type_name)
+            if schema_id is None:
+                schema_id = writer.register_schema(schema_name(type_name), "ros2msg", schema_text(type_name).encode())
+                self._schemas[type_name] = schema_id
+            channel = (writer.register_channel(topic, "cdr", schema_id), type_name)
+            self._channels[topic] = channel
+        elif channel[1] != type_name:
+            raise BagError(f"{self.path}: topic {topic} is {channel[1]}, not {type_name}")
+        writer.add_message(channel[0], log_time=int(log_time_ns), data=bytes(data),
+                           publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns))
         self.message_count += 1
+
+    def _open(self) -> McapWriter:
+        if self._writer is None:
+            raise BagError(f"{self.path}: bag already closed")
+        return self._writer
 
     def close(self) -> None:
         if self._writer is not None:

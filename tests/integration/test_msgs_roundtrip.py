@@ -185,3 +185,19 @@ def test_image_reader_rejects_bad_images() -> None:
     odd = SimpleNamespace(height=1, width=1, encoding="yuv422", is_bigendian=0, step=2, data=b"\x00\x00")
     with pytest.raises(ValueError, match="unsupported image encoding 'yuv422'"):
         sensors.image_from_msg(odd)
+
+
+def test_bag_writer_stores_rclpy_bytes_as_they_come(tmp_path) -> None:
+    from flora.bags import BagReader, BagWriter
+
+    fields = example_fields()
+    path = tmp_path / "raw.mcap"
+    with BagWriter(path) as bag:
+        for type_name, value in fields.items():
+            data = serialize_message(convert.to_ros(type_name, value))  # what a raw=True subscription delivers
+            bag.write_serialized(f"/raw/{type_name.rsplit('/', 1)[1]}", type_name, data, STAMP)
+    read = {m.type_name: m for m in BagReader(path, strict=True).messages()}
+    assert set(read) == set(fields)
+    for type_name, message in read.items():
+        assert_fields_equal(normalized(convert.fields_of(message.msg)), fields[type_name])
+        assert message.stamp_ns == STAMP
