@@ -138,3 +138,14 @@ def pose_from_msg(msg: Any) -> tuple[np.ndarray, np.ndarray]:
     pose = getattr(msg, "pose", msg)
     p, q = pose.position, pose.orientation
     return np.array([p.x, p.y, p.z], dtype=float), np.array([q.x, q.y, q.z, q.w], dtype=float)
+
+
+def rgbd_frame_fields(rgb: np.ndarray, depth_m: np.ndarray, intrinsics: PinholeIntrinsics, stamp_ns: int,
+                      frame_id: str, depth_encoding: str = "32FC1") -> dict:
+    """flora_msgs/RgbdFrame: colour, aligned depth and intrinsics sharing one stamp."""
+    return {
+        "header": header_fields(stamp_ns, frame_id),
+        "color": rgb_image_fields(rgb, stamp_ns, frame_id),
+        "depth": depth_image_fields(depth_m, stamp_ns, frame_id, depth_encoding),
+        "camera_info": camera_info_fields(intrinsics, stamp_ns, frame_id),
+    }

@@ -7,6 +7,7 @@ recorded from live rclpy topics are the same bytes to every reader.
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from mcap_ros2.writer import Writer
 from rclpy.serialization import deserialize_message, serialize_message
 
 from flora.flow import MotionFlow
-from flora_msgs_py import FLORA_MSG_TYPES, convert, schemas
+from flora_msgs_py import FLORA_MSG_TYPES, convert, schemas, sensors
 
 STAMP = 1_700_000_123_456_789
 
@@ -45,6 +46,9 @@ def example_fields() -> dict[str, dict]:
         ),
         "flora_msgs/msg/Action": convert.action_fields([0.01, -0.02, 0.03, 0.0, 0.0, 0.1], 1.0, STAMP, 4, 17),
         "flora_msgs/msg/SuccessSignal": convert.success_signal_fields(True, "sim", STAMP, 4, 17),
+        "flora_msgs/msg/RgbdFrame": sensors.rgbd_frame_fields(
+            rng.integers(0, 255, size=(3, 4, 3), dtype=np.uint8), rng.uniform(0.5, 1.0, size=(3, 4)),
+            SimpleNamespace(width=4, height=3, fx=50.0, fy=50.0, cx=1.5, cy=1.0), STAMP, "cam"),
         "flora_msgs/msg/SimGroundTruth": convert.sim_ground_truth_fields(
             {"tcp": [0.4, 0.0, 0.3], "handle": [0.5, 0.1, 0.12]}, 0.25, 1, "reach", False, STAMP, 4, 17
         ),
@@ -52,7 +56,9 @@ def example_fields() -> dict[str, dict]:
 
 
 def assert_fields_equal(actual: object, expected: object, path: str = "") -> None:
-    if isinstance(expected, dict):
+    if isinstance(expected, bytes):
+        assert bytes(actual) == expected, path
+    elif isinstance(expected, dict):
         assert isinstance(actual, dict), path
         assert actual.keys() == expected.keys(), path
         for key in expected:
