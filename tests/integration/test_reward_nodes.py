@@ -1,0 +1,75 @@
+"""potential + reward nodes as real processes give exactly what offline scoring gives for the same episode."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from flora.reward import score_episode
+from flora_msgs_py import convert
+from tests.integration.ros_harness import TestParticipant, launch
+from tests.unit.test_reward import FRAGILE, REACH, approach, artifact
+
+STEP_NS = 100_000_000
+
+
+@pytest.fixture
+def participant(ros_env: dict):
+    p = TestParticipant(int(ros_env["ROS_DOMAIN_ID"]))
+    yield p
+    p.close()
+
+
+@pytest.mark.parametrize("source", [REACH, FRAGILE], ids=["reach", "fragile"])
+def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, participant, source: str) -> None:
+    from flora_msgs.msg import FlowState, PotentialState, RewardState, SuccessSignal
+
+    art = artifact(source)
+    path = art.save(tmp_path / "reward.yaml")
+    launcher = participant.watch(launch([
+        {"name": "potential", "module": "flora_nodes.potential", "parameters": {"artifact": str(path)}},
+        {"name": "reward", "module": "flora_nodes.reward", "parameters": {"artifact": str(path)}},
+    ], tmp_path / "logs", ros_env))
+    try:
+        rewards = participant.record(RewardState, "/flora/reward")
+        potentials = participant.record(PotentialState, "/flora/potential")
+        flows_pub = participant.publisher(FlowState, "/flora/flow")
+        success_pub = participant.publisher(SuccessSignal, "/flora/success")
+        participant.spin_until(lambda: flows_pub.get_subscription_count() >= 1
+                               and success_pub.get_subscription_count() >= 1
+                               and participant.node.count_publishers("/flora/reward") >= 1, 60, "the reward nodes")
+        participant.spin_for(0.3)
+        flows = approach(12)
+        successes = [False] * 11 + [True]
+        for episode in (1, 2):  # two episodes: the second must restart o_0 and the shaper
+            base = episode * 10 * 1_000_000_000
+            for step, (flow, success) in enumerate(zip(flows, successes, strict=True)):
+                stamp = base + step * STEP_NS
+                # Success first for odd steps, flow first for even ones: pairing must not care.
+                msgs = [(success_pub, convert.success_signal_fields(success, "test", stamp, episode, step),
+                         "flora_msgs/msg/SuccessSignal"),
+                        (flows_pub, convert.flow_state_fields(flow, stamp, episode, step), "flora_msgs/msg/FlowState")]
+                for pub, fields, type_name in msgs if step % 2 else msgs[::-1]:
+                    pub.publish(convert.to_ros(type_name, fields))
+            participant.spin_until(lambda n=episode: len(rewards) >= n * (len(flows) - 1), 30,
+                                   f"the rewards of episode {episode}")
+        # Points travel as float32: score exactly what the nodes received.
+        on_the_wire = [convert.motion_flow_from_msg(SimpleNamespace(**convert.flow_state_fields(f, 0, 0, 0)))
+                       for f in flows]
+        expected = score_episode(art, on_the_wire, successes)
+        for episode in (1, 2):
+            got = [r for r in rewards if r.episode == episode]
+            assert [r.step for r in got] == [row.step for row in expected[1:]]
+            np.testing.assert_allclose([r.reward for r in got], [row.reward for row in expected[1:]], atol=1e-12)
+            np.testing.assert_allclose([r.potential for r in got], [row.potential for row in expected[1:]])
+            assert [r.milestone for r in got] == [row.milestone for row in expected[1:]]
+            assert got[-1].done and got[-1].success and not any(r.done for r in got[:-1])
+        invalid = [p for p in potentials if not p.valid]
+        assert bool(invalid) == (source is FRAGILE)
+        assert all("NaN" in p.error for p in invalid)
+        assert launcher.poll() is None
+    finally:
+        launcher.stop()
