@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flora.bags import BagReader
@@ -57,7 +58,7 @@ def test_recorder_splits_episodes_and_keeps_sim_frames(tmp_path: Path, ros_env: 
                 gripper.publish(convert.to_ros("sensor_msgs/msg/JointState",
                                                sensors.joint_state_fields(["gripper"], [0.08], last)))
                 target.publish(convert.to_ros("geometry_msgs/msg/PoseStamped", sensors.pose_stamped_fields(
-                    position + [0.0, 0.0, 0.01], quaternion, last, "base")))
+                    position + np.array([0.0, 0.0, 0.01]), quaternion, last, "base")))
                 participant.spin_until(lambda c=count: len(poses) > c, 20, "the next frame")
             events.publish(convert.to_ros("flora_msgs/msg/EpisodeEvent", convert.episode_event_fields(
                 convert.EPISODE_END, episode, convert.stamp_ns_of(poses[-1]), task="box_open", seed=episode)))
