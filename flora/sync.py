@@ -10,8 +10,7 @@ lost). The ``camera`` node and offline tools share it.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 
@@ -44,17 +43,15 @@ class SyncStats:
     missing_info: int = 0  # paired frames held back because no camera_info had arrived yet
     gap_frames: int = 0  # frames missing from the stamp sequence at the expected rate
     last_stamp_ns: int | None = None
-    notes: list[str] = field(default_factory=list)
 
 
 class RgbdSynchronizer:
-    def __init__(self, config: SyncConfig | None = None, stamp_of: Callable[[Any], int] | None = None) -> None:
+    def __init__(self, config: SyncConfig | None = None) -> None:
         self.config = config or SyncConfig()
         self.stats = SyncStats()
         self._colors: dict[int, Any] = {}
         self._depths: dict[int, Any] = {}
         self._info: Any = None
-        self._stamp_of = stamp_of
 
     def add_camera_info(self, msg: Any) -> list[RgbdParts]:
         """Intrinsics rarely change: the latest camera_info serves every frame after it."""

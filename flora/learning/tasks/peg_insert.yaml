@@ -3,8 +3,9 @@ description: >
   A peg lies on the table next to a block with a tight hole (a few millimetres of clearance).
   Grasp the peg, carry it above the hole, align it and insert it down into the hole to the
   required depth.
-# gripper: the robot's fingers; object: the peg; target: the block with the hole (fixed).
-rois: [gripper, object, target]
+# gripper: the robot's fingers and hand; peg: the peg; fixture: the block with the hole (fixed).
+# Names as in the sim's RoI spec (`flora roi from-sim --task peg_insert`).
+rois: [gripper, peg, fixture]
 subtasks:
   - name: reach_peg
     description: "move the open gripper to the peg and close it on the peg"
