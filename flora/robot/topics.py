@@ -35,6 +35,7 @@ class DriverTopics:
 class FloraTopics:
     """The pipeline's own topics."""
 
+    rgbd: str = "/flora/rgbd"
     action: str = "/flora/action"
     success: str = "/flora/success"
     episode_event: str = "/flora/episode_event"
