@@ -62,7 +62,8 @@ def test_recorder_splits_episodes_and_keeps_sim_frames(tmp_path: Path, ros_env: 
                 participant.spin_until(lambda c=count: len(poses) > c, 20, "the next frame")
             events.publish(convert.to_ros("flora_msgs/msg/EpisodeEvent", convert.episode_event_fields(
                 convert.EPISODE_END, episode, convert.stamp_ns_of(poses[-1]), task="box_open", seed=episode)))
-            participant.spin_for(0.5)
+            participant.spin_for(0.2)
+        participant.spin_for(1.0)  # the recorder holds messages 0.5 s before sorting them into bags
     finally:
         launcher.stop()
     written = sorted(bags.glob("episode_*.mcap"))
@@ -74,5 +75,6 @@ def test_recorder_splits_episodes_and_keeps_sim_frames(tmp_path: Path, ros_env: 
         for message in reader.messages():
             counts[message.topic] = counts.get(message.topic, 0) + 1
         assert counts["/flora/episode_event"] == 2
-        assert counts.get("/camera/camera/color/image_raw", 0) >= 3
-        assert counts.get("/sim/ground_truth/state", 0) >= 3
+        # The reset frame (stamped at START, published before the event) and the three frames after it.
+        assert counts.get("/camera/camera/color/image_raw", 0) == 4
+        assert counts.get("/sim/ground_truth/state", 0) == 4
