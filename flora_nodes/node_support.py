@@ -24,7 +24,10 @@ T = TypeVar("T")
 def _ros_default(value: Any) -> Any:
     """ROS parameters have no tuples or None: tuples become lists, None an empty string."""
     if isinstance(value, tuple):
-        return [float(v) if isinstance(v, int | float) and not isinstance(v, bool) else v for v in value]
+        numbers = [v for v in value if isinstance(v, int | float) and not isinstance(v, bool)]
+        if numbers and len(numbers) == len(value) and not all(isinstance(v, int) for v in value):
+            return [float(v) for v in value]  # one ROS array type: mixed ints and floats become doubles
+        return list(value)
     return "" if value is None else value
 
 

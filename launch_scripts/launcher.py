@@ -9,6 +9,7 @@ PyPI has no ``ros2 launch``, so this is ours. A graph file lists the nodes::
         parameters: {task: box_open, clock_mode: lockstep}
         remappings: {/flora/action: /flora/action_safe}
         required: true                    # its death stops the graph (default)
+        main: false                       # true: its exit with code 0 means the graph's job is done
 
 Every node runs with loopback-only discovery and the graph's private ``ROS_DOMAIN_ID``
 (:mod:`launch_scripts.environment`). Output of each node is prefixed with its name and kept in
@@ -51,6 +52,7 @@ class NodeSpec:
     parameters: Mapping[str, Any] = field(default_factory=dict)
     remappings: Mapping[str, str] = field(default_factory=dict)
     required: bool = True
+    main: bool = False  # the graph's job: when it exits with code 0 the graph is done
 
     def command(self, params_file: Path) -> list[str]:
         cmd = [sys.executable, "-m", self.module, "--ros-args", "-r", f"__node:={self.name}"]
@@ -84,7 +86,7 @@ class Graph:
         for i, entry in enumerate(raw["nodes"]):
             if not isinstance(entry, dict) or not entry.get("name") or not entry.get("module"):
                 raise GraphError(f"{source}: node #{i} needs 'name' and 'module'")
-            unknown = set(entry) - {"name", "module", "parameters", "remappings", "required"}
+            unknown = set(entry) - {"name", "module", "parameters", "remappings", "required", "main"}
             if unknown:
                 raise GraphError(f"{source}: node {entry['name']!r} has unknown keys {sorted(unknown)}")
             if entry["name"] in seen:
@@ -93,7 +95,7 @@ class Graph:
             params = dict(entry.get("parameters") or {})
             params.update(overrides.pop(entry["name"], {}))
             nodes.append(NodeSpec(entry["name"], entry["module"], params, dict(entry.get("remappings") or {}),
-                                  bool(entry.get("required", True))))
+                                  bool(entry.get("required", True)), bool(entry.get("main", False))))
         if overrides:
             raise GraphError(f"{source}: parameter overrides for nodes not in the graph: {sorted(overrides)}")
         return Graph(str(raw.get("name", Path(source).stem)), tuple(nodes))
@@ -135,6 +137,7 @@ class GraphLauncher:
         self.echo = echo
         self.nodes: list[_RunningNode] = []
         self.failure: str | None = None
+        self.finished = False  # a main node completed its job
         self.stopping = False  # nodes exiting after stop() are not failures
 
     def start(self) -> None:
@@ -155,6 +158,9 @@ class GraphLauncher:
         """None while every required node runs; otherwise what went wrong (also kept in ``failure``)."""
         for node in self.nodes:
             code = node.process.poll()
+            if code == 0 and node.spec.main:
+                self.finished = True
+                continue
             if code is not None and node.spec.required and self.failure is None and not self.stopping:
                 node.join_output()
                 tail = "\n    ".join(node.tail) or "(no output)"
@@ -164,7 +170,7 @@ class GraphLauncher:
     def wait(self, timeout_s: float | None = None, poll_s: float = 0.1) -> str | None:
         """Block until a required node dies or ``timeout_s`` passes; returns :meth:`poll`'s answer."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while self.poll() is None and (deadline is None or time.monotonic() < deadline):
+        while self.poll() is None and not self.finished and (deadline is None or time.monotonic() < deadline):
             time.sleep(poll_s)
         return self.failure
 
