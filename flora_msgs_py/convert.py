@@ -71,11 +71,23 @@ def motion_flow_from_msg(msg: Any) -> MotionFlow:
 
 
 def roi_array_fields(
-    names: Sequence[str], boxes: np.ndarray, scores: Sequence[float], stamp_ns: int, episode: int, step: int
+    names: Sequence[str],
+    boxes: np.ndarray,
+    scores: Sequence[float],
+    stamp_ns: int,
+    episode: int,
+    step: int,
+    methods: Sequence[str] | None = None,
+    masks: Sequence[np.ndarray | None] | None = None,
 ) -> dict:
+    """RoiArray fields; ``masks`` are (H, W) bool arrays (None where the relocator gives none)."""
     boxes = np.asarray(boxes, dtype=np.float32).reshape(-1, 4)
     if not (len(names) == len(boxes) == len(scores)):
         raise ValueError(f"RoiArray: {len(names)} names, {len(boxes)} boxes, {len(scores)} scores")
+    methods = list(methods) if methods is not None else [""] * len(names)
+    masks = list(masks) if masks is not None else [None] * len(names)
+    if len(methods) != len(names) or len(masks) != len(names):
+        raise ValueError(f"RoiArray: {len(names)} names but {len(methods)} methods and {len(masks)} masks")
     return {
         "header": header_fields(stamp_ns),
         "episode": int(episode),
@@ -83,7 +95,19 @@ def roi_array_fields(
         "names": list(names),
         "boxes": _floats(boxes),
         "scores": _floats(scores),
+        "methods": methods,
+        "masks": [_mask_fields(m, stamp_ns) for m in masks],
     }
+
+
+def _mask_fields(mask: np.ndarray | None, stamp_ns: int) -> dict:
+    if mask is None:
+        return {"header": header_fields(stamp_ns), "height": 0, "width": 0, "encoding": "mono8", "is_bigendian": 0,
+                "step": 0, "data": b""}
+    m = np.asarray(mask, dtype=bool)
+    h, w = m.shape
+    return {"header": header_fields(stamp_ns), "height": h, "width": w, "encoding": "mono8", "is_bigendian": 0,
+            "step": w, "data": (m.astype(np.uint8) * 255).tobytes()}
 
 
 def rois_from_msg(msg: Any) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
@@ -92,6 +116,18 @@ def rois_from_msg(msg: Any) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
     if boxes.size != 4 * len(msg.names):
         raise ValueError(f"RoiArray: {boxes.size} box values for {len(msg.names)} RoIs")
     return tuple(msg.names), boxes.reshape(-1, 4), np.asarray(msg.scores, dtype=np.float64)
+
+
+def roi_masks_from_msg(msg: Any) -> list[np.ndarray | None]:
+    """The RoiArray's masks as (H, W) bool arrays, None where none was sent."""
+    out: list[np.ndarray | None] = []
+    for image in msg.masks:
+        if int(image.height) == 0 or int(image.width) == 0:
+            out.append(None)
+            continue
+        data = np.frombuffer(bytes(image.data), dtype=np.uint8)
+        out.append(data.reshape(int(image.height), int(image.width)) > 0)
+    return out
 
 
 def potential_state_fields(
@@ -242,12 +278,25 @@ def _assign(msg: Any, fields: Mapping[str, Any]) -> None:
         if isinstance(value, Mapping):
             _assign(getattr(msg, name), value)
             continue
+        if isinstance(value, list | tuple) and value and isinstance(value[0], Mapping):
+            value = [_nested(msg, name, item) for item in value]  # a sequence of messages
         current = getattr(msg, name)
         if isinstance(current, array.array):
             value = array.array(current.typecode, value)
         elif isinstance(current, bytes | bytearray):
             value = bytes(value)
         setattr(msg, name, value)
+
+
+def _nested(msg: Any, field_name: str, fields: Mapping[str, Any]) -> Any:
+    """One element of a message-sequence field, built from its fields dict."""
+    field_type = msg.get_fields_and_field_types()[field_name]  # e.g. "sequence<sensor_msgs/Image>"
+    inner = field_type.split("<", 1)[1].split(",", 1)[0].rstrip(">") if "<" in field_type else field_type
+    inner = inner.split("[", 1)[0]
+    package, _, name = inner.partition("/")
+    element = ros_message_class(f"{package}/msg/{name}")()
+    _assign(element, fields)
+    return element
 
 
 def fields_of(msg: Any) -> Any:

@@ -32,7 +32,8 @@ def example_fields() -> dict[str, dict]:
     return {
         "flora_msgs/msg/FlowState": convert.flow_state_fields(flow, STAMP, 4, 17, "camera_color_optical_frame"),
         "flora_msgs/msg/RoiArray": convert.roi_array_fields(
-            ["gripper", "object"], np.array([[1, 2, 30, 40], [50, 60, 7.5, 8.25]]), [0.9, 0.75], STAMP, 4, 0
+            ["gripper", "object"], np.array([[1, 2, 30, 40], [50, 60, 7.5, 8.25]]), [0.9, 0.75], STAMP, 4, 0,
+            methods=["sift", "moves_with:gripper"], masks=[np.eye(3, 4, dtype=bool), None],
         ),
         "flora_msgs/msg/PotentialState": convert.potential_state_fields(
             0.625, 2, STAMP, 4, 17, False, "NaN at step 17"
@@ -207,3 +208,15 @@ def test_bag_writer_stores_rclpy_bytes_as_they_come(tmp_path) -> None:
     for type_name, message in read.items():
         assert_fields_equal(normalized(convert.fields_of(message.msg)), fields[type_name])
         assert message.stamp_ns == STAMP
+
+
+def test_roi_masks_survive_the_wire() -> None:
+    fields = example_fields()["flora_msgs/msg/RoiArray"]
+    msg = deserialize_message(serialize_message(convert.to_ros("flora_msgs/msg/RoiArray", fields)),
+                              convert.ros_message_class("flora_msgs/msg/RoiArray"))
+    masks = convert.roi_masks_from_msg(msg)
+    assert masks[1] is None
+    np.testing.assert_array_equal(masks[0], np.eye(3, 4, dtype=bool))
+    names, boxes, _ = convert.rois_from_msg(msg)
+    assert names == ("gripper", "object") and list(msg.methods) == ["sift", "moves_with:gripper"]
+    np.testing.assert_allclose(boxes[1], [50, 60, 7.5, 8.25])

@@ -9,3 +9,8 @@ string[] names
 float32[] boxes
 # Relocation confidence per RoI, in [0, 1].
 float32[] scores
+# How each RoI was found (e.g. "sift", "dinov2", "moves_with:gripper").
+string[] methods
+# Per RoI, the object's pixels in this frame (mono8, 255 = the RoI) when the relocator knows them;
+# an image of size 0 x 0 when it does not. Keypoints are seeded on these pixels.
+sensor_msgs/Image[] masks
