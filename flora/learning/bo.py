@@ -101,9 +101,11 @@ def maximize_ucb(
     if dim == 0:
         return result
     generator = torch.Generator().manual_seed(config.seed)
-    sobol = torch.quasirandom.SobolEngine(dim, scramble=True, seed=config.seed)
-    for unit in sobol.draw(max(0, min(config.initial_points, config.budget) - 1)).double().numpy():
-        evaluate(unit)
+    design = max(0, min(config.initial_points, config.budget) - 1)
+    if design:  # SobolEngine.draw(0) raises: budget 1 means "evaluate the warm start only"
+        sobol = torch.quasirandom.SobolEngine(dim, scramble=True, seed=config.seed)
+        for unit in sobol.draw(design).double().numpy():
+            evaluate(unit)
     bounds = torch.stack([torch.zeros(dim), torch.ones(dim)]).double()
     while result.evaluations < config.budget:
         train_x = torch.tensor(np.array([(x - low) / span for x in result.xs]), dtype=torch.double)

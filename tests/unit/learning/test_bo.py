@@ -46,6 +46,13 @@ def test_failed_evaluations_are_recorded_not_fatal() -> None:
     assert abs(result.best_x[0] - 0.5) < 0.1
 
 
+@pytest.mark.parametrize("kwargs", [{"budget": 1}, {"budget": 3, "initial_points": 1}])
+def test_tiny_budgets_start_at_the_warm_start(kwargs: dict) -> None:
+    result = maximize_ucb(lambda x: -float(x[0] ** 2), np.array([-1.0]), np.array([1.0]), np.array([0.5]),
+                          BOConfig(**kwargs))
+    assert result.evaluations == kwargs["budget"] and result.xs[0][0] == 0.5
+
+
 def test_no_parameters_means_one_evaluation() -> None:
     result = maximize_ucb(lambda x: 1.5, np.zeros(0), np.zeros(0), np.zeros(0), BOConfig(budget=10))
     assert result.evaluations == 1 and result.best_value == 1.5
