@@ -9,13 +9,15 @@ import pytest
 
 from flora.learning.bo import BOConfig, maximize_ucb
 
+FAST = {"num_restarts": 2, "raw_samples": 32}  # the acquisition optimiser's effort; the GP-UCB loop is the same
+
 
 def test_finds_the_maximum_of_a_quadratic_in_the_box() -> None:
     optimum = np.array([0.3, -1.2, 4.0])
     low, high = np.array([0.0, -2.0, 2.0]), np.array([1.0, 0.0, 6.0])
     result = maximize_ucb(lambda x: -float(np.sum(((x - optimum) / (high - low)) ** 2)), low, high,
-                          x0=np.array([0.9, -0.1, 5.5]), config=BOConfig(budget=25, seed=1))
-    assert result.evaluations == 25
+                          x0=np.array([0.9, -0.1, 5.5]), config=BOConfig(budget=18, seed=1, **FAST))
+    assert result.evaluations == 18
     np.testing.assert_allclose(result.xs[0], [0.9, -0.1, 5.5])  # the warm start comes first
     assert result.best_value > -0.01
     assert np.all(result.best_x >= low) and np.all(result.best_x <= high)
@@ -27,7 +29,7 @@ def test_beats_the_warm_start_and_is_deterministic_per_seed() -> None:
         return float(np.sin(3 * x[0]) * np.cos(2 * x[1]) - 0.1 * np.sum(x**2))
 
     runs = [maximize_ucb(bumpy, np.array([-2.0, -2.0]), np.array([2.0, 2.0]), np.array([1.5, 1.5]),
-                         BOConfig(budget=15, seed=7)) for _ in range(2)]
+                         BOConfig(budget=10, seed=7, **FAST)) for _ in range(2)]
     assert runs[0].best_value > bumpy(np.array([1.5, 1.5]))
     np.testing.assert_allclose(np.array(runs[0].xs), np.array(runs[1].xs))
 
@@ -40,7 +42,7 @@ def test_failed_evaluations_are_recorded_not_fatal() -> None:
             return math.nan
         return -abs(x[0] - 0.5)
 
-    result = maximize_ucb(fragile, np.zeros(1), np.ones(1), np.array([0.9]), BOConfig(budget=12, seed=0))
+    result = maximize_ucb(fragile, np.zeros(1), np.ones(1), np.array([0.9]), BOConfig(budget=10, seed=0, **FAST))
     assert result.failures and "program raised" in result.failures[0]
     assert math.isnan(result.values[0])
     assert abs(result.best_x[0] - 0.5) < 0.1
