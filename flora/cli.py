@@ -15,9 +15,11 @@ from collections.abc import Sequence
 
 COMMAND_MODULES = (
     "flora.commands.demo",
+    "flora.commands.flow",
     "flora.commands.info",
     "flora.commands.launch",
     "flora.commands.program",
+    "flora.commands.roi",
     "flora.commands.sim",
 )
 
