@@ -9,7 +9,9 @@ from setuptools import find_packages, setup
 
 PACKAGE = "flora_ros"
 # One executable per node, so `ros2 run flora_ros <node>` works; the list grows with flora_nodes/.
-NODE_EXECUTABLES: list[str] = ["sim_franka", "franka_bridge", "potential", "reward", "recorder"]
+NODE_EXECUTABLES: list[str] = [
+    "sim_franka", "franka_bridge", "camera", "tracker", "potential", "reward", "recorder", "learner",
+]
 
 setup(
     name=PACKAGE,
