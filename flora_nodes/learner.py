@@ -84,6 +84,8 @@ class LearnerNode(Node):
         self.started = time.monotonic()
         self.next_checkpoint = self.learner.env_steps + self.cfg.checkpoint_every
         self.reset_future = None
+        self.ready_since: float | None = None
+        self.early: dict[int, list] = {}
         self.ResetRequest = ResetEpisode.Request
 
         qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -114,12 +116,19 @@ class LearnerNode(Node):
         self.assembler.add_proprio(stamp, np.concatenate([position, quaternion, [width]]))
 
     def on_flow(self, msg) -> None:
-        if msg.episode == self.episode:
-            self.assembler.add_flow(convert.stamp_ns_of(msg), msg.step, convert.motion_flow_from_msg(msg))
+        part = (convert.stamp_ns_of(msg), msg.step, convert.motion_flow_from_msg(msg))
+        self.route(msg.episode, lambda: self.assembler.add_flow(*part))
 
     def on_reward(self, msg) -> None:
-        if msg.episode == self.episode:
-            self.assembler.add_reward(convert.stamp_ns_of(msg), msg.reward, msg.success, msg.done)
+        part = (convert.stamp_ns_of(msg), msg.reward, msg.success, msg.done)
+        self.route(msg.episode, lambda: self.assembler.add_reward(*part))
+
+    def route(self, episode: int, add) -> None:
+        """Parts of the current episode go in now, of the next one when it starts, older ones nowhere."""
+        if episode == self.episode and self.state == "running":
+            add()
+        elif episode > self.episode:
+            self.early.setdefault(episode, []).append(add)
 
     # --- the loop -------------------------------------------------------------------------------
     def tick(self) -> None:
@@ -132,9 +141,26 @@ class LearnerNode(Node):
         elif self.state == "running":
             self.run_step()
 
-    def start_reset(self) -> None:
+    def graph_ready(self) -> str | None:
+        """What the learner still waits for before its first episode (None: everything is there)."""
         if not self.reset_client.service_is_ready():
-            self.waiting("the sim's / robot's reset service")
+            return f"the reset service {self.cfg.flora.reset_service}"
+        for topic in (self.cfg.driver.current_pose, self.cfg.flora.flow, self.cfg.flora.reward):
+            if self.count_publishers(topic) < 1:
+                return f"a publisher of {topic}"
+        if self.count_subscribers(self.cfg.flora.action) < 1:
+            return f"a subscriber of {self.cfg.flora.action} (the bridge)"
+        return None
+
+    def start_reset(self) -> None:
+        missing = self.graph_ready()
+        if missing is not None:
+            self.ready_since = None
+            self.waiting(missing)
+            return
+        if self.ready_since is None:  # discovered is not yet matched: give matching a moment
+            self.ready_since = time.monotonic()
+        if time.monotonic() - self.ready_since < 1.0:
             return
         request = self.ResetRequest(task=self.cfg.task, variant=self.cfg.variant, seed=self.cfg.seed + self.episode)
         self.reset_future = self.reset_client.call_async(request)
@@ -149,6 +175,9 @@ class LearnerNode(Node):
         self.episode = reply.episode
         start = reply.first_frame_stamp.sec * 1_000_000_000 + reply.first_frame_stamp.nanosec
         self.assembler.start_episode(start)
+        for add in self.early.pop(self.episode, []):  # flow/reward parts that beat the reset reply
+            add()
+        self.early = {e: parts for e, parts in self.early.items() if e > self.episode}
         self.episode_return, self.episode_steps = 0.0, 0
         self.pub_event.publish(convert.to_ros("flora_msgs/msg/EpisodeEvent", convert.episode_event_fields(
             convert.EPISODE_START, self.episode, start, task=self.cfg.task, variant=self.cfg.variant,
@@ -167,7 +196,7 @@ class LearnerNode(Node):
                 self.end_episode(closed)
                 return
         if obs is None:
-            self.waiting("the next frame's pose, flow and reward")
+            self.waiting("complete frame (pose, flow and reward)")
             return
         action = self.learner.act(obs.vector)
         self.assembler.act(obs.stamp_ns, action)
@@ -215,9 +244,20 @@ class LearnerNode(Node):
         self.state = "reset"
 
     def waiting(self, what: str) -> None:
-        if time.monotonic() - self.last_progress > self.cfg.frame_timeout_s:
-            self.get_logger().warning(f"paused: no {what} for {self.cfg.frame_timeout_s:.0f} s; sending nothing "
-                                      "(the bridge holds the arm)", throttle_duration_sec=self.cfg.frame_timeout_s)
+        if time.monotonic() - self.last_progress <= self.cfg.frame_timeout_s:
+            return
+        if self.state == "running":
+            # A frame part was lost: the episode cannot go on exactly. End it and start a new one.
+            self.get_logger().warning(f"no {what} for {self.cfg.frame_timeout_s:.0f} s in episode {self.episode}; "
+                                      "abandoning it and resetting")
+            self.pub_event.publish(convert.to_ros("flora_msgs/msg/EpisodeEvent", convert.episode_event_fields(
+                convert.EPISODE_END, self.episode, self.assembler.last_stamp_ns, task=self.cfg.task,
+                variant=self.cfg.variant, seed=self.cfg.seed + self.episode)))
+            self.state = "reset"
+            self.last_progress = time.monotonic()
+            return
+        self.get_logger().warning(f"paused: waiting for {what}; sending nothing (the bridge holds the arm)",
+                                  throttle_duration_sec=self.cfg.frame_timeout_s)
 
     def save(self) -> None:
         from flora.rl.checkpoint import save_checkpoint

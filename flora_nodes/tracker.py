@@ -7,7 +7,9 @@ and its score), seeds keypoints and builds the canonical frame; every later fram
 
 Events and frames travel on different topics: a START can arrive after the first frame of its
 episode. Frames that fell outside any episode are kept briefly and replayed when a START covering
-them arrives, so the first frame is never lost (in lockstep the sim would wait for it forever).
+them arrives, so the first frame is never lost (in lockstep the sim would wait for it forever). A
+frame first taken as the end of the previous episode is published again under the new one;
+consumers go by the ``episode`` counter and drop the stale copy.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from flora.robot.topics import FloraTopics
 from flora_msgs_py import convert, sensors
 from flora_nodes.node_support import declare_dataclass_parameters, run_node
 
-REPLAY_FRAMES = 30  # frames outside any episode kept for a late START
+REPLAY_FRAMES = 30  # recent frames kept for a START that arrives after them
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,7 @@ class TrackerNode(Node):
             raise ValueError(f"relocator must be 'sift' or 'dinov2', got {self.cfg.relocator!r}")
         spec = RoiSpec.load(self.cfg.roi_spec)
         self.episodes = EpisodeFlow(FlowGenerator(spec, self.cfg.flow, relocator), implicit_start=False)
-        self.outside: deque = deque(maxlen=REPLAY_FRAMES)
+        self.recent: deque = deque(maxlen=REPLAY_FRAMES)
         self.frames = 0
         self.failures = 0
         qos = QoSProfile(depth=30, reliability=ReliabilityPolicy.RELIABLE)
@@ -73,12 +75,15 @@ class TrackerNode(Node):
         stamp = convert.stamp_ns_of(msg)
         self.episodes.on_event(msg.event, msg.episode, stamp)
         if msg.event == convert.EPISODE_START:
-            late = [m for m in self.outside if convert.stamp_ns_of(m) >= stamp]
-            self.outside.clear()
-            for frame in late:  # frames of this episode that arrived before its START
+            # Frames of this episode that arrived before its START went nowhere or into the old
+            # episode: run them again, now as the new episode's first frames.
+            late = [m for m in self.recent if convert.stamp_ns_of(m) >= stamp]
+            self.recent.clear()
+            for frame in late:
                 self.process(frame)
 
     def on_frame(self, msg) -> None:
+        self.recent.append(msg)
         self.process(msg)
 
     def process(self, msg) -> None:
@@ -92,7 +97,6 @@ class TrackerNode(Node):
             return
         outcome = self.episodes.on_frame(rgb, depth, intrinsics, stamp)
         if outcome is None:
-            self.outside.append(msg)
             return
         if outcome.error:
             self.failures += 1

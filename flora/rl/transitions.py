@@ -93,7 +93,10 @@ class TransitionAssembler:
         self.done = False
 
     def _frame(self, stamp_ns: int) -> _Frame | None:
-        if self._start_ns is None or stamp_ns < self._start_ns or (self._acted and stamp_ns <= self._acted.stamp_ns):
+        # Parts may come before the episode's start is known (the reset reply is slower than the
+        # frame): keep them; start_episode() drops what lies before the start.
+        if (self._start_ns is not None and stamp_ns < self._start_ns) or (
+                self._acted and stamp_ns <= self._acted.stamp_ns):
             self.stats.stale += 1
             return None
         return self._frames.setdefault(stamp_ns, _Frame())
@@ -151,6 +154,13 @@ class TransitionAssembler:
             self.done = terminated or truncated
         self._acted, self._action, self._reward_since_action = current, None, 0.0
         return (None if self.done else current), closed
+
+    @property
+    def last_stamp_ns(self) -> int:
+        """The stamp of the last frame acted on (or the episode's start)."""
+        if self._acted is not None:
+            return self._acted.stamp_ns
+        return self._start_ns or 0
 
     def act(self, stamp_ns: int, action: np.ndarray) -> None:
         """Record the action taken on the frame stamped ``stamp_ns`` (the one :meth:`poll` returned)."""
