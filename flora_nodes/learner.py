@@ -86,6 +86,7 @@ class LearnerNode(Node):
         self.reset_future = None
         self.ready_since: float | None = None
         self.early: dict[int, list] = {}
+        self.step_rows: list[tuple[int, int, float, int]] = []
         self.ResetRequest = ResetEpisode.Request
 
         qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -192,6 +193,7 @@ class LearnerNode(Node):
                                  closed.truncated)
             self.episode_return += closed.reward
             self.episode_steps += 1
+            self.step_rows.append((self.episode, self.episode_steps, closed.reward, int(closed.success)))
             if closed.terminated or closed.truncated:
                 self.end_episode(closed)
                 return
@@ -225,6 +227,12 @@ class LearnerNode(Node):
                "wall_s": round(time.monotonic() - self.started, 3),
                "critic_loss": metrics.get("critic_loss", ""), "actor_loss": metrics.get("actor_loss", ""),
                "temperature": metrics.get("temperature", "")}
+        with (self.run_dir / "steps.csv").open("a", newline="") as f:  # per-step rewards, for reward curves
+            steps = csv.writer(f)
+            if f.tell() == 0:
+                steps.writerow(["episode", "step", "reward", "success"])
+            steps.writerows(self.step_rows)
+        self.step_rows = []
         path = self.run_dir / "episodes.csv"
         new = not path.exists()
         with path.open("a", newline="") as f:

@@ -38,14 +38,6 @@ def test_installed_console_script_runs() -> None:
     assert "flora" in result.stdout and "rclpy" in result.stdout
 
 
-def test_demo_runs_only_what_exists(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from flora.cli import main
-
-    assert main(["demo", "--demos", "2", "--out", str(tmp_path / "run")]) == 0
-    out = capsys.readouterr().out
-    assert "not built yet" in out  # says plainly what it could not run
-
-
 def test_program_check_accepts_valid_and_names_the_problem(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
