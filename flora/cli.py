@@ -18,7 +18,9 @@ COMMAND_MODULES = (
     "flora.commands.flow",
     "flora.commands.info",
     "flora.commands.launch",
+    "flora.commands.learn",
     "flora.commands.program",
+    "flora.commands.reward",
     "flora.commands.roi",
     "flora.commands.sim",
 )

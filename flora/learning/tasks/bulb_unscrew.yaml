@@ -10,8 +10,8 @@ subtasks:
   - name: reach_bulb
     description: "move the open gripper to the bulb and close it on the bulb"
   - name: unscrew
-    description: "turn the bulb counter-clockwise, rising slowly out of the socket, until free"
+    description: "turn the bulb counter-clockwise in the socket, rising slowly out of it, until free"
   - name: carry_bulb
     description: "lift the free bulb and move it clear of the socket"
   - name: placed
-    description: "the bulb stands on the table, released, away from the socket"
+    description: "the bulb stands on the table, released by the gripper, away from the socket"

@@ -10,8 +10,8 @@ subtasks:
   - name: reach_peg
     description: "move the open gripper to the peg and close it on the peg"
   - name: carry_peg
-    description: "lift the peg and carry it above the hole, aligned with it"
+    description: "lift the peg and carry it until it is above the fixture's hole, aligned with it"
   - name: insert
-    description: "lower the peg into the hole"
+    description: "lower the peg into the fixture's hole"
   - name: inserted
-    description: "the peg is inside the hole to the required depth"
+    description: "the peg is inside the fixture's hole to the required depth"

@@ -1,0 +1,282 @@
+"""Reward quality of ``flora learn`` on the simulated tasks (paper VI-A; the issue's acceptance).
+
+Per task: record 5 scripted demonstrations (default variant, seeds 0–4), learn a reward artifact
+from them with the symbolic proposer (no LLM, heuristic labels unless ``--labels``), then, for every
+variant, record fresh seeds (from ``--test-seed``, default 100): 10 *successful* scripted episodes
+(scripted episodes that fail are dropped and the next seed tried), 10 *noisy* partial-success
+episodes (``--policy noisy``) and 10 *random* ones. Flows come from the Flow-Generator with the
+default variant's RoI spec (``flora roi from-sim``); where its relocation fails, the variant's own
+reference spec is tried, then (an oracle, counted and reported) boxes from the sim's segmentation.
+Every episode is scored by :func:`flora.reward.score_episode` — what the nodes run online.
+
+Metrics (:mod:`flora.eval.metrics`):
+
+* **process alignment**: Spearman ρ of the potential against time, per successful episode, mean;
+* **reward rank**: Spearman ρ over the 30 episodes between the trajectory's score and its reference
+  return. Primary (fixed before measuring): score = the trajectory's **final potential**, reference
+  = the sim's **final ground-truth progress**. Also reported: max potential vs max progress, and
+  the undiscounted shaped return vs max progress;
+* **reward difference**: scores min-max normalised over the 30, mean over successful episodes
+  minus mean over failed ones (success = the sim's success flag at any step), same score choice.
+
+Recordings and flows are cached under ``--cache`` so a rerun only redoes what is missing.
+Run: ``MUJOCO_GL=egl python bench/reward_quality.py --task box_open``
+(writes ``bench/results/reward_quality_box_open.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+
+from flora.eval.metrics import process_alignment, reward_difference, reward_rank
+from flora.flow.motion_flow import MotionFlow
+from flora.learning.config import LearnConfig
+from flora.learning.dataset import DatasetError, Demo, DemoSet, load_demo
+from flora.learning.task_spec import TaskSpec
+
+VARIANTS = ("default", "position1", "position2", "view1", "object1", "object2")
+TARGETS = {"process_alignment_default": 0.95, "process_alignment_ood": 0.85, "reward_rank": 0.8,
+           "reward_difference": 0.6}
+
+
+# --- recording (cached per bag) --------------------------------------------------------------------
+def _record(task: str, variant: str, policy: str, seed: int, out: Path, size: int, envs: dict) -> Path:
+    from flora.sim import make_env
+    from flora.sim.record import POLICY_KINDS, record_episode
+    from flora.sim.scripted import make_policy
+
+    path = out / f"{task}_{variant}_{policy}_seed{seed:04d}.mcap"
+    if path.is_file():
+        return path
+    if variant not in envs:
+        envs[variant] = make_env(task, variant, image_size=size)
+    env = envs[variant]
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".part")
+    record_episode(env, make_policy(POLICY_KINDS[policy], env, seed=seed), tmp, seed, 1, policy)
+    tmp.replace(path)
+    return path
+
+
+# --- flows (cached per bag) ------------------------------------------------------------------------
+def _save_demo(demo: Demo, method: str, path: Path) -> None:
+    f0 = demo.flows[0]
+    np.savez_compressed(
+        path, names=np.array(f0.names), counts=f0.counts, frame=np.array(f0.canonical_frame_id),
+        points=np.stack([f.points for f in demo.flows]), visible=np.stack([f.visible for f in demo.flows]),
+        successes=demo.successes, stamps=demo.stamps_ns, stages=demo.oracle_stages, progress=demo.oracle_progress,
+        method=np.array(method), bag=np.array(str(demo.bag)))
+
+
+def _load_cached(path: Path) -> tuple[Demo, str]:
+    z = np.load(path, allow_pickle=False)
+    names = tuple(str(n) for n in z["names"])
+    flows = tuple(MotionFlow(names, z["counts"], p, v, str(z["frame"])) for p, v in zip(z["points"], z["visible"],
+                                                                                        strict=True))
+    demo = Demo(bag=Path(str(z["bag"])), flows=flows, successes=z["successes"], stamps_ns=z["stamps"],
+                oracle_stages=z["stages"], oracle_progress=z["progress"], flow_source="generator")
+    return demo, str(z["method"])
+
+
+def _flows(bag: Path, task: str, variant: str, seed: int, spec: TaskSpec, specs: dict, size: int,
+           cache: Path) -> tuple[Demo, str]:
+    """The demo of ``bag`` with the relocation method used ("default spec", "variant spec", "ground truth")."""
+    from flora.flow.generator import FlowGenerator
+    from flora.flow.sim_support import GroundTruthRelocator, SegmentationRenderer, reference_spec_from_sim
+    from flora.sim import make_env
+
+    cached = cache / (bag.stem + ".flow.npz")
+    if cached.is_file():
+        return _load_cached(cached)
+    errors = []
+    demo = None
+    method = ""
+    for label in ("default spec", "variant spec", "ground truth"):
+        try:
+            if label == "default spec":
+                demo = load_demo(bag, spec, specs["default"])
+            elif label == "variant spec":
+                if variant == "default":
+                    continue
+                if variant not in specs:
+                    specs[variant] = reference_spec_from_sim(task, size, seed=0, variant=variant)
+                demo = load_demo(bag, spec, specs[variant])
+            else:
+                env = make_env(task, variant, image_size=size)
+                seg = SegmentationRenderer(env)
+                try:
+                    env.reset(seed=seed)
+                    gen = FlowGenerator(specs["default"], relocator=GroundTruthRelocator(env, seg))
+                    demo = load_demo(bag, spec, generator=gen)
+                finally:
+                    seg.close()
+                    env.close()
+            method = label
+            break
+        except DatasetError as exc:
+            errors.append(f"{label}: {exc}")
+    if demo is None:
+        raise DatasetError("; ".join(errors))
+    cache.mkdir(parents=True, exist_ok=True)
+    _save_demo(demo, method, cached)
+    return demo, method
+
+
+# --- scoring ---------------------------------------------------------------------------------------
+def _score(artifact: Any, demo: Demo) -> dict[str, Any]:
+    from flora.reward import score_episode
+
+    rows = score_episode(artifact, list(demo.flows), list(demo.successes))
+    pot = np.array([r.potential for r in rows])
+    n = len(rows)
+    prog = demo.oracle_progress[:n]
+    return {
+        "bag": demo.name, "steps": n, "success": bool(demo.successes[:n].any()),
+        "final_potential": float(pot[-1]), "max_potential": float(pot.max()),
+        "return": float(sum(r.reward for r in rows)), "final_progress": float(prog[-1]),
+        "max_progress": float(prog.max()), "process_alignment": float(process_alignment(pot)),
+        "invalid_steps": int(sum(not r.valid for r in rows)),
+    }
+
+
+def _metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    success = [r for r in rows if r["set"] == "success"]
+    flags = np.array([r["success"] for r in rows])
+    out: dict[str, Any] = {
+        "process_alignment": float(np.mean([r["process_alignment"] for r in success])) if success else None,
+        "process_alignment_min": float(np.min([r["process_alignment"] for r in success])) if success else None,
+    }
+    for name, score, ref in (("final", "final_potential", "final_progress"), ("max", "max_potential", "max_progress"),
+                             ("return", "return", "max_progress")):
+        s = np.array([r[score] for r in rows])
+        out[f"reward_rank_{name}"] = float(reward_rank(s, np.array([r[ref] for r in rows])))
+        out[f"reward_difference_{name}"] = (float(reward_difference(s, flags)) if 0 < flags.sum() < len(flags)
+                                            else None)
+    out["reward_rank"] = out["reward_rank_final"]
+    out["reward_difference"] = out["reward_difference_final"]
+    out["episodes"] = {k: sum(r["set"] == k for r in rows) for k in ("success", "noisy", "random")}
+    out["successful_episodes"] = int(flags.sum())
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    parser.add_argument("--demos", type=int, default=5)
+    parser.add_argument("--test-seed", type=int, default=100)
+    parser.add_argument("--per-set", type=int, default=10)
+    parser.add_argument("--image-size", type=int, default=224)
+    parser.add_argument("--labels", default="heuristic")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--iterations", type=int, default=LearnConfig.iterations)
+    parser.add_argument("--candidates", type=int, default=LearnConfig.candidates)
+    parser.add_argument("--bo-budget", type=int, default=LearnConfig.bo_budget)
+    parser.add_argument("--cache", type=Path, default=Path("bench/results/reward_quality_cache"))
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--relearn", action="store_true", help="learn again even if the cached artifact exists")
+    args = parser.parse_args(argv)
+    out = args.out or Path(f"bench/results/reward_quality_{args.task}.json")
+    import torch
+
+    torch.set_num_threads(1)
+    from flora.artifact import RewardArtifact
+    from flora.flow.sim_support import reference_spec_from_sim
+    from flora.learning.pipeline import learn
+    from flora.learning.report import write_report
+
+    warnings.simplefilter("ignore")
+    spec = TaskSpec.builtin(args.task)
+    cache = args.cache / f"{args.task}_{args.image_size}"
+    specs = {"default": reference_spec_from_sim(args.task, args.image_size, seed=0, variant="default")}
+    envs: dict = {}
+    t0 = time.perf_counter()
+    result: dict[str, Any] = {"task": args.task, "image_size": args.image_size, "labels": args.labels,
+                              "score": "final potential vs final ground-truth progress (primary)",
+                              "targets": TARGETS, "variants": {}}
+    try:
+        demo_bags = [_record(args.task, "default", "scripted", s, cache / "demos", args.image_size, envs)
+                     for s in range(args.demos)]
+        demos, skipped = [], []
+        for s, bag in enumerate(demo_bags):
+            try:
+                demos.append(_flows(bag, args.task, "default", s, spec, specs, args.image_size, cache / "flows")[0])
+            except DatasetError as exc:
+                skipped.append((bag, str(exc)))
+        artifact_path = cache / f"reward_{args.labels.replace('/', '_')}_seed{args.seed}.yaml"
+        if artifact_path.is_file() and not args.relearn:
+            artifact = RewardArtifact.load(artifact_path)
+            learn_seconds = float(artifact.provenance.get("learning_seconds", float("nan")))
+            label_acc = artifact.scores.get("label_accuracy")
+        else:
+            config = LearnConfig(labels=args.labels, seed=args.seed, iterations=args.iterations,
+                                 candidates=args.candidates, bo_budget=args.bo_budget)
+            t_learn = time.perf_counter()
+            learned = learn([], spec, config, progress=False, log=print, demo_set=DemoSet(demos, skipped))
+            learn_seconds = time.perf_counter() - t_learn
+            artifact = learned.artifact
+            artifact.save(artifact_path)
+            write_report(artifact_path.with_suffix(".png"), artifact, spec, learned.demos, learned.labels,
+                         learned.roles, learned.search)
+            label_acc = learned.label_accuracy["overall"] if learned.label_accuracy else None
+        print(f"learned in {learn_seconds:.0f} s: {artifact.program.description}")
+        result.update(learning_seconds=learn_seconds, label_accuracy=label_acc, program=artifact.program.source,
+                      theta=dict(artifact.theta), artifact=str(artifact_path), train_val_scores=artifact.scores)
+        for variant in args.variants:
+            tv = time.perf_counter()
+            rows: list[dict[str, Any]] = []
+            methods: dict[str, int] = {}
+            failures: list[str] = []
+            for kind, policy in (("success", "scripted"), ("noisy", "noisy"), ("random", "random")):
+                got, seed = 0, args.test_seed
+                while got < args.per_set and seed < args.test_seed + 4 * args.per_set:
+                    bag = _record(args.task, variant, policy, seed, cache / variant, args.image_size, envs)
+                    seed += 1
+                    try:
+                        demo, method = _flows(bag, args.task, variant, seed - 1, spec, specs, args.image_size,
+                                              cache / "flows")
+                    except DatasetError as exc:
+                        failures.append(str(exc))
+                        continue
+                    if kind == "success" and not demo.succeeded:
+                        continue  # the test set holds successful trajectories only
+                    methods[method] = methods.get(method, 0) + 1
+                    rows.append({"set": kind, "seed": seed - 1, **_score(artifact, demo)})
+                    got += 1
+            metrics = _metrics(rows)
+            metrics.update(relocation=methods, flow_failures=failures[:5], seconds=time.perf_counter() - tv,
+                           trajectories=rows)
+            result["variants"][variant] = metrics
+            print(f"{variant:10s} PA {metrics['process_alignment']:.3f} (min {metrics['process_alignment_min']:.2f})  "
+                  f"rank {metrics['reward_rank']:.3f}  diff {metrics['reward_difference'] or float('nan'):.3f}  | max: "
+                  f"rank {metrics['reward_rank_max']:.3f} diff {metrics['reward_difference_max'] or float('nan'):.3f}"
+                  f" | return: rank {metrics['reward_rank_return']:.3f}  relocation {methods}", flush=True)
+    finally:
+        for env in envs.values():
+            env.close()
+    result["seconds"] = time.perf_counter() - t0
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    print(f"\n{args.task}: learning {result['learning_seconds']:.0f} s, label accuracy "
+          f"{result['label_accuracy'] if result['label_accuracy'] is None else round(result['label_accuracy'], 3)}")
+    print(f"{'variant':10s} {'proc.align':>10s} {'rank':>7s} {'diff':>7s}   (targets: PA ≥0.95 default / ≥0.85 OOD, "
+          "rank ≥0.8, diff ≥0.6)")
+    for v, m in result["variants"].items():
+        print(f"{v:10s} {m['process_alignment']:10.3f} {m['reward_rank']:7.3f} {m['reward_difference'] or 0:7.3f}")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,290 @@
+"""The bi-level search (paper V-D, Algorithm 1): proposer outer loop, BO inner loop, J on the splits.
+
+For ``iterations`` rounds the proposer returns ``candidates`` programs φ_k (each with an initial
+θ_k, its parameters' defaults). For each, the inner loop finds ``θ*_k = argmax_θ J(θ; φ_k, D_train)``
+by GP-UCB (:func:`flora.learning.bo.maximize_ucb`, warm-started at θ_k; J is the paper's *sum* over
+the training trajectories), then the candidate is scored on the whole demonstration set,
+``v_k = J(φ_k, θ*_k; D_demo)`` (reported as a mean per trajectory so sets of different sizes
+compare), and on the validation split alone. The top-m candidates by v_k so far form the
+reflection set handed to the proposer next round (best first, with per-term and per-stage scores
+and a short description of their potential curves); the best candidate ever seen is kept
+(Algorithm 1's ``v_best``) and returned.
+
+Per-stage scores given to the proposer (over D_demo):
+
+* ``stage_acc/k`` — fraction of frames labelled k whose predicted stage is k;
+* ``within_prog/k`` — mean Spearman ρ of p_t against time inside the segments labelled k
+  (segments of 3+ frames; 1.0 where none), i.e. is the potential monotone within that stage.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flora.eval.metrics import spearman
+from flora.learning.bo import BOConfig, maximize_ucb
+from flora.learning.dataset import Demo
+from flora.learning.proposer import ProposalContext, ProposalStats, Proposer, ScoredCandidate
+from flora.learning.surrogate import SurrogateScore, SurrogateWeights, surrogate_objective
+from flora.learning.task_spec import TaskSpec
+from flora.potential import (
+    CompiledPotential,
+    PotentialProgram,
+    ProgramError,
+    compile_program,
+    describe_language,
+    describe_primitives,
+)
+
+__all__ = [
+    "CandidateRecord",
+    "LabelledDemo",
+    "SearchConfig",
+    "SearchError",
+    "SearchResult",
+    "evaluate",
+    "run_search",
+    "stage_diagnostics",
+]
+
+
+class SearchError(RuntimeError):
+    """The search produced no usable candidate (every program failed); the message says why."""
+
+
+@dataclass(frozen=True)
+class LabelledDemo:
+    """A demo and its per-step stage labels μ_t."""
+
+    demo: Demo
+    labels: np.ndarray
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Budget and objective of the bi-level search."""
+
+    iterations: int = 4
+    """N: outer-loop rounds."""
+    candidates: int = 6
+    """K: programs proposed per round."""
+    top_m: int = 3
+    """m: size of the reflection set."""
+    bo_budget: int = 16
+    """Objective evaluations of the inner loop per candidate (warm start and initial design included)."""
+    bo_initial_points: int = 4
+    """Warm start plus Sobol points before the first GP fit."""
+    bo_beta: float = 2.0
+    """UCB exploration weight β."""
+    gamma: float = 0.99
+    """Discount in C_pbrs (and the artifact's γ): must equal the learner's discount."""
+    weights: SurrogateWeights = field(default_factory=SurrogateWeights)
+    """λ1..λ3 of J."""
+    seed: int = 0
+    time_limit_s: float = 0.05
+    """Sandbox time bound per frame for candidate programs."""
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "candidates", "top_m", "bo_budget", "bo_initial_points"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+
+@dataclass
+class CandidateRecord:
+    """One candidate after its inner loop."""
+
+    program: PotentialProgram
+    theta: dict[str, float]
+    iteration: int
+    train: SurrogateScore | None = None
+    val: SurrogateScore | None = None
+    demo: SurrogateScore | None = None
+    value: float = -math.inf
+    """v_k: J per trajectory on D_demo (−inf when the program failed)."""
+    stages: dict[str, float] = field(default_factory=dict)
+    bo_evaluations: int = 0
+    bo_failures: int = 0
+    seconds: float = 0.0
+    error: str = ""
+    curves: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    """(potentials, stages) per demo of D_demo (train first, then val) at θ*."""
+
+    def scored(self) -> ScoredCandidate:
+        """The candidate as the reflection set holds it."""
+        assert self.train is not None and self.val is not None and self.demo is not None
+        terms = {"c_stage": self.demo.mean_stage, "c_prog": self.demo.mean_prog, "c_pbrs": self.demo.mean_pbrs,
+                 "J_demo": self.value, **self.stages}
+        return ScoredCandidate(program=self.program, theta=dict(self.theta), train_score=self.train.mean,
+                               val_score=self.val.mean, terms=terms, curve_summary=self.curve_summary(),
+                               iteration=self.iteration)
+
+    def curve_summary(self, points: int = 5) -> str:
+        lines = []
+        for i, (p, s) in enumerate(self.curves):
+            at = np.linspace(0, len(p) - 1, points).round().astype(int)
+            runs = _runs(s)
+            lines.append(f"demo {i}: p at {', '.join(f'{q:.0%}' for q in np.linspace(0, 1, points))} of time = "
+                         f"{', '.join(f'{p[j]:.2f}' for j in at)}; predicted stages {runs}")
+        return "\n".join(lines)
+
+
+def _runs(stages: np.ndarray) -> str:
+    out, start = [], 0
+    for t in range(1, len(stages) + 1):
+        if t == len(stages) or stages[t] != stages[start]:
+            out.append(f"{int(stages[start])}×{t - start}")
+            start = t
+    return " ".join(out)
+
+
+@dataclass
+class SearchResult:
+    best: CandidateRecord
+    history: list[CandidateRecord]
+    best_per_iteration: list[float]
+    proposal_stats: list[ProposalStats]
+    seconds: float
+
+
+def stage_diagnostics(curves: Sequence[tuple[np.ndarray, np.ndarray]], labels: Sequence[np.ndarray],
+                      num_stages: int) -> dict[str, float]:
+    """``stage_acc/k`` and ``within_prog/k`` over trajectories (module docstring)."""
+    out: dict[str, float] = {}
+    for k in range(num_stages):
+        hits = total = 0
+        rhos = []
+        for (p, s), lab in zip(curves, labels, strict=True):
+            mask = lab == k
+            hits += int(np.count_nonzero(s[mask] == k))
+            total += int(mask.sum())
+            idx = np.flatnonzero(mask)
+            if len(idx) >= 3:
+                seg = p[idx[0]: idx[-1] + 1]
+                rhos.append(spearman(seg, np.arange(len(seg), dtype=np.float64)) if np.ptp(seg) > 0 else 0.0)
+        out[f"stage_acc/{k}"] = hits / total if total else 1.0
+        out[f"within_prog/{k}"] = float(np.mean(rhos)) if rhos else 1.0
+    return out
+
+
+def evaluate(compiled: CompiledPotential, theta: dict[str, float], demos: Sequence[LabelledDemo], gamma: float,
+             weights: SurrogateWeights) -> tuple[SurrogateScore, list[tuple[np.ndarray, np.ndarray]]]:
+    """J of a compiled program at θ over ``demos``, with each demo's (potentials, stages)."""
+    curves = [compiled.evaluate_trajectory(d.demo.flows, theta) for d in demos]
+    score = surrogate_objective([(p, s, d.labels) for (p, s), d in zip(curves, demos, strict=True)], gamma, weights)
+    return score, curves
+
+
+def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[LabelledDemo],
+                val: Sequence[LabelledDemo], config: SearchConfig, num_stages: int, seed: int) -> CandidateRecord:
+    record = CandidateRecord(program=program, theta=program.defaults(), iteration=iteration)
+    t0 = time.perf_counter()
+    try:
+        compiled = compile_program(program, config.time_limit_s)
+    except ProgramError as exc:
+        record.error = f"does not compile: {exc}"
+        record.seconds = time.perf_counter() - t0
+        return record
+    names = list(program.parameter_names)
+    low = np.array([program.parameter(n).low for n in names])
+    high = np.array([program.parameter(n).high for n in names])
+    x0 = np.array([program.parameter(n).default for n in names])
+
+    def objective(x: np.ndarray) -> float:
+        theta = dict(zip(names, (float(v) for v in x), strict=True))
+        return evaluate(compiled, theta, train, config.gamma, config.weights)[0].total
+
+    bo = maximize_ucb(objective, low, high, x0, BOConfig(budget=config.bo_budget,
+                                                         initial_points=config.bo_initial_points,
+                                                         beta=config.bo_beta, seed=seed))
+    record.bo_evaluations = bo.evaluations
+    record.bo_failures = len(bo.failures)
+    if not math.isfinite(bo.best_value):
+        record.error = "every θ failed: " + (bo.failures[0] if bo.failures else "no evaluation")
+        record.seconds = time.perf_counter() - t0
+        return record
+    # Clip to the declared bounds: the GP works in a unit cube and floating point can step outside.
+    record.theta = {n: float(np.clip(v, program.parameter(n).low, program.parameter(n).high))
+                    for n, v in zip(names, bo.best_x, strict=True)}
+    # BO evaluates the warm start after a round trip through the unit cube, which can move it by a
+    # rounding error — enough to break a tie in C_prog's ranks. The exact warm start is kept when
+    # nothing BO found beats it, so θ* is never worse than the proposer's θ.
+    try:
+        at_start = objective(x0)
+        if at_start >= objective(np.array([record.theta[n] for n in names])):
+            record.theta = program.defaults()
+    except ProgramError:
+        pass
+    try:
+        record.train, train_curves = evaluate(compiled, record.theta, train, config.gamma, config.weights)
+        record.val, val_curves = evaluate(compiled, record.theta, val, config.gamma, config.weights)
+        all_demos = [*train, *val]
+        record.curves = [*train_curves, *val_curves]
+        record.demo = surrogate_objective(
+            [(p, s, d.labels) for (p, s), d in zip(record.curves, all_demos, strict=True)], config.gamma,
+            config.weights)
+        record.value = record.demo.mean
+        record.stages = stage_diagnostics(record.curves, [d.labels for d in all_demos], num_stages)
+    except (ProgramError, ValueError) as exc:
+        record.error = f"fails at θ*: {exc}"
+        record.value = -math.inf
+    record.seconds = time.perf_counter() - t0
+    return record
+
+
+def run_search(proposer: Proposer, spec: TaskSpec, train: Sequence[LabelledDemo], val: Sequence[LabelledDemo],
+               config: SearchConfig | None = None, progress: bool = True,
+               log: Callable[[str], None] | None = None) -> SearchResult:
+    """Algorithm 1 (module docstring); SearchError when no candidate at all could be scored."""
+    from tqdm import tqdm
+
+    config = config or SearchConfig()
+    if not train or not val:
+        raise SearchError("the search needs at least one training and one validation demo")
+    rng = np.random.default_rng(config.seed)
+    language, primitives = describe_language(), describe_primitives()
+    history: list[CandidateRecord] = []
+    best: CandidateRecord | None = None
+    best_per_iteration: list[float] = []
+    all_stats: list[ProposalStats] = []
+    seen: set[str] = set()
+    t_start = time.perf_counter()
+    for it in range(config.iterations):
+        reflection = [c.scored() for c in _top(history, config.top_m)]
+        context = ProposalContext(spec=spec, language=language, primitives=primitives, iteration=it,
+                                  reflection=reflection, seen_sources=frozenset(seen))
+        programs, stats = proposer.propose(context, config.candidates, rng)
+        all_stats.append(stats)
+        if log is not None and (stats.invalid or stats.returned < stats.requested):
+            log(f"iteration {it + 1}: proposer returned {stats.returned}/{stats.requested} programs "
+                f"({stats.invalid} invalid{': ' + stats.reasons[-1] if stats.reasons else ''})")
+        bar = tqdm(programs, desc=f"iteration {it + 1}/{config.iterations}", unit="candidate", disable=not progress,
+                   leave=True)
+        for n, program in enumerate(bar):
+            seen.add(program.source)
+            record = _inner_loop(program, it, train, val, config, spec.num_stages,
+                                 seed=config.seed * 1000 + it * 100 + n)
+            history.append(record)
+            if math.isfinite(record.value) and (best is None or record.value > best.value):
+                best = record
+            if best is not None:
+                bar.set_postfix(best=f"{best.value:.3f}", last=f"{record.value:.3f}")
+        best_per_iteration.append(best.value if best is not None else -math.inf)
+        if log is not None and best is not None:
+            log(f"iteration {it + 1}: best J per demo {best.value:.3f} ({best.program.name}: "
+                f"{best.program.description})")
+    if best is None:
+        errors = "; ".join(sorted({r.error for r in history if r.error})[:3])
+        raise SearchError(f"no candidate could be scored ({len(history)} tried): {errors}")
+    return SearchResult(best=best, history=history, best_per_iteration=best_per_iteration, proposal_stats=all_stats,
+                        seconds=time.perf_counter() - t_start)
+
+
+def _top(history: Sequence[CandidateRecord], m: int) -> list[CandidateRecord]:
+    ok = [r for r in history if math.isfinite(r.value)]
+    return sorted(ok, key=lambda r: -r.value)[:m]

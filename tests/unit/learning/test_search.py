@@ -1,0 +1,111 @@
+"""Algorithm 1 on synthetic demos: BO improves θ, the outer loop keeps the best, the reflection set is used."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flora.learning.dataset import split
+from flora.learning.labels import oracle_labels
+from flora.learning.proposer import ProposalContext, ProposalStats
+from flora.learning.search import (
+    LabelledDemo,
+    SearchConfig,
+    SearchError,
+    _inner_loop,
+    evaluate,
+    run_search,
+    stage_diagnostics,
+)
+from flora.learning.surrogate import SurrogateWeights
+from flora.learning.symbolic import SymbolicProposer
+from flora.potential import ParameterSpec, PotentialProgram, compile_program
+from tests.unit.learning import synthetic
+
+
+class RecordingProposer:
+    """Wraps a proposer and keeps every context it was given."""
+
+    name = "recording"
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.contexts: list[ProposalContext] = []
+
+    def propose(self, context, k, rng):
+        self.contexts.append(context)
+        return self.inner.propose(context, k, rng)
+
+
+@pytest.fixture(scope="module")
+def splits() -> tuple[list[LabelledDemo], list[LabelledDemo]]:
+    spec = synthetic.spec()
+    demos = [synthetic.demo(s) for s in range(5)]
+    labels = {d.name: lab for d, lab in zip(demos, oracle_labels(demos, spec), strict=True)}
+    train, val = split(demos, seed=0)
+    return ([LabelledDemo(d, labels[d.name]) for d in train], [LabelledDemo(d, labels[d.name]) for d in val])
+
+
+def test_search_tunes_theta_keeps_the_best_and_reflects(splits) -> None:
+    train, val = splits
+    spec = synthetic.spec()
+    proposer = RecordingProposer(SymbolicProposer(spec, [d.demo for d in train], [d.labels for d in train]))
+    # A budget of the warm start plus two Sobol points (no GP fit): the outer loop is what is tested here.
+    config = SearchConfig(iterations=2, candidates=3, top_m=2, bo_budget=3, bo_initial_points=3, seed=1)
+    result = run_search(proposer, spec, train, val, config, progress=False)
+    assert len(result.history) == 6
+    # Algorithm 1 keeps the best so far: non-decreasing, and the returned best is the maximum of all v_k.
+    assert all(b >= a for a, b in zip(result.best_per_iteration, result.best_per_iteration[1:], strict=False))
+    assert result.best.value == max(r.value for r in result.history)
+    assert result.best.value > 2.0  # of at most 3 (C_stage + C_prog + C_pbrs per demo)
+    for r in result.history:  # the warm start is evaluated first, so θ* is never worse than θ_0
+        start, _ = evaluate(compile_program(r.program), r.program.defaults(), train, config.gamma, SurrogateWeights())
+        assert r.train.total >= start.total - 1e-9
+    # From the second iteration the proposer is given the top-m so far, best first, with per-stage scores.
+    first, second = proposer.contexts[0], proposer.contexts[1]
+    assert first.reflection == [] and len(second.reflection) == 2
+    assert second.reflection[0].terms["J_demo"] >= second.reflection[1].terms["J_demo"]
+    assert {"stage_acc/1", "within_prog/1", "c_prog"} <= set(second.reflection[0].terms)
+    assert "demo 0: p at" in second.reflection[0].curve_summary
+    assert len(second.seen_sources) == 3
+
+
+def test_the_inner_loop_improves_a_poor_warm_start(splits) -> None:
+    train, val = splits
+    source = (
+        "def potential(o_t, o_0, theta):\n"
+        "    stage = 0\n"
+        "    if distance(o_t, 'hand', 'block') < theta['near']:\n"
+        "        stage = 1\n"
+        "    return stage_progress(stage, 3, progress(distance(o_t, 'block', 'bin'), distance(o_0, 'block', 'bin'),"
+        " theta['goal'])), stage\n"
+    )
+    params = (ParameterSpec("near", 0.0, 0.3, 0.29), ParameterSpec("goal", 0.0, 0.4, 0.35))
+    program = PotentialProgram("poor", source, params)
+    record = _inner_loop(program, 0, train, val, SearchConfig(bo_budget=10, bo_initial_points=4, seed=0), 3, seed=0)
+    start, _ = evaluate(compile_program(program), program.defaults(), train, 0.99, SurrogateWeights())
+    assert record.train.total > start.total + 0.1  # BO found a clearly better θ than the warm start
+    assert record.theta != program.defaults() and record.bo_evaluations == 10
+
+
+def test_stage_diagnostics_read_per_stage_accuracy_and_monotonicity() -> None:
+    labels = [np.array([0, 0, 0, 1, 1, 1, 2])]
+    curves = [(np.array([0.0, 0.1, 0.2, 0.5, 0.4, 0.3, 1.0]), np.array([0, 0, 1, 1, 1, 1, 2]))]
+    d = stage_diagnostics(curves, labels, 3)
+    assert d["stage_acc/0"] == pytest.approx(2 / 3) and d["stage_acc/1"] == 1.0 and d["stage_acc/2"] == 1.0
+    assert d["within_prog/0"] == pytest.approx(1.0) and d["within_prog/1"] == pytest.approx(-1.0)
+
+
+class BrokenProposer:
+    name = "broken"
+
+    def propose(self, context, k, rng):
+        bad = PotentialProgram("nan", "def potential(o_t, o_0, theta):\n    return np.nan, 0\n")
+        return [bad], ProposalStats(requested=k, returned=1)
+
+
+def test_a_search_where_every_program_fails_says_so(splits) -> None:
+    train, val = splits
+    with pytest.raises(SearchError, match="no candidate could be scored"):
+        run_search(BrokenProposer(), synthetic.spec(), train, val,
+                   SearchConfig(iterations=1, candidates=1, bo_budget=2, bo_initial_points=1), progress=False)

@@ -1,0 +1,124 @@
+"""The grammar and the symbolic proposer on a task spec it has never seen (made up here)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from flora.learning.grammar import (
+    Condition,
+    Feature,
+    Gate,
+    Genome,
+    ParameterBounds,
+    StageBlock,
+    Term,
+    TermPart,
+    enumerate_features,
+    render,
+)
+from flora.learning.labels import oracle_labels
+from flora.learning.proposer import ProposalContext, ScoredCandidate
+from flora.learning.symbolic import SymbolicProposer
+from flora.learning.task_spec import TaskSpec
+from flora.potential import compile_program, describe_language, describe_primitives, literal_roi_names
+from tests.unit.learning import synthetic
+
+
+def _context(spec: TaskSpec, reflection=(), seen=frozenset(), iteration: int = 0) -> ProposalContext:
+    return ProposalContext(spec=spec, language=describe_language(), primitives=describe_primitives(),
+                           iteration=iteration, reflection=list(reflection), seen_sources=seen)
+
+
+def _proposer(n: int = 3) -> tuple[SymbolicProposer, list]:
+    spec = synthetic.spec()
+    demos = [synthetic.demo(s) for s in range(n)]
+    return SymbolicProposer(spec, demos, oracle_labels(demos, spec)), demos
+
+
+def test_features_cover_every_roi_and_kind() -> None:
+    feats = enumerate_features(("a", "b", "c"))
+    keys = {f.key for f in feats}
+    assert "distance(a,b)" in keys and "distance(b,a)" not in keys  # symmetric: one order
+    assert "vertical_offset(a,b)" in keys and "vertical_offset(b,a)" not in keys  # antisymmetric
+    assert "twist_z(c)" in keys and "height_change(a)" in keys
+    with pytest.raises(ValueError):
+        Feature("distance", ("a", "a"))
+    with pytest.raises(ValueError):
+        Feature("teleport", ("a",))
+
+
+@pytest.mark.parametrize("stages", [1, 2, 4])
+@pytest.mark.parametrize(("composition", "blend"), [("latest", "staged"), ("cascade", "staged"),
+                                                    ("latest", "additive")])
+def test_rendered_genomes_compile_and_run(stages: int, composition: str, blend: str) -> None:
+    d = Feature("distance", ("hand", "block"))
+    h = Feature("height_change", ("block",))
+    blocks = [StageBlock("s0", Term((TermPart(d, "initial"),)))]
+    gates = [Gate((Condition(h, ">"), Condition(d, "<", relative=True))), Gate((Condition(kind="done"),)),
+             Gate((Condition(kind="started"), Condition(h, "<")))]
+    for k in range(1, stages):
+        blocks.append(StageBlock(f"s{k}", Term((TermPart(h, "fixed"), TermPart(d))), gates[(k - 1) % 3]))
+    genome = Genome(tuple(blocks), composition, blend)
+    bounds = {n: ParameterBounds(-1.0, 1.0, 0.01) for n in genome.parameter_names()}
+    program = render(replace(genome, bounds=bounds), "made_up", "p")
+    compiled = compile_program(program)
+    p, s = compiled.evaluate_trajectory(synthetic.episode(0)[0], program.defaults())
+    assert np.all((p >= 0) & (p <= 1)) and np.all((s >= 0) & (s < stages))
+    assert literal_roi_names(program.source) <= {"hand", "block"}
+
+
+def test_initial_proposals_are_valid_diverse_and_use_only_the_spec_rois() -> None:
+    proposer, demos = _proposer()
+    programs, stats = proposer.propose(_context(proposer.spec), 6, np.random.default_rng(0))
+    assert stats.returned == 6 and stats.invalid == 0
+    assert len({p.source for p in programs}) == 6
+    for program in programs:
+        assert literal_roi_names(program.source) <= set(synthetic.ROIS)
+        compiled = compile_program(program)  # the sandbox's checks, as for an LLM reply
+        p, s = compiled.evaluate_trajectory(demos[0].flows, program.defaults())
+        assert p.shape == (demos[0].length,) and s.max() <= 2
+        for spec in program.parameters:
+            assert spec.low <= spec.default <= spec.high
+    # Data-driven: the best program's first stage follows the hand approaching the block or moving.
+    first = proposer.genome_of(programs[0])
+    assert first is not None and "hand" in first.blocks[0].term.parts[0].feature.rois
+
+
+def test_mutation_and_recombination_of_the_reflection_set_give_new_valid_programs() -> None:
+    proposer, demos = _proposer()
+    rng = np.random.default_rng(1)
+    first, _ = proposer.propose(_context(proposer.spec), 4, rng)
+    reflection = [ScoredCandidate(program=p, theta=p.defaults(), train_score=2.0 - 0.1 * i, val_score=2.0 - 0.1 * i,
+                                  terms={"stage_acc/1": 0.3, "within_prog/1": 0.2}) for i, p in enumerate(first)]
+    seen = frozenset(p.source for p in first)
+    later, stats = proposer.propose(_context(proposer.spec, reflection, seen, 1), 8, rng)
+    assert stats.returned == 8
+    assert not {p.source for p in later} & seen  # never proposes what was evaluated
+    labels = {proposer.genome_of(p).label for p in later}
+    assert any(lab.startswith("mutated") for lab in labels)
+    assert "recombined two parents" in labels or any("changed" in lab for lab in labels)
+    parents = [proposer.genome_of(p) for p in first]
+    for program in later:
+        compile_program(program).evaluate_trajectory(demos[1].flows, program.defaults())
+        child = proposer.genome_of(program)
+        # Every child shares stage blocks with some parent: it is an edit, not a fresh draw.
+        assert any(sum(a == b for a, b in zip(child.blocks, par.blocks, strict=True)) >= 1 for par in parents)
+
+
+def test_reflection_weakness_steers_which_stage_is_mutated() -> None:
+    proposer, _ = _proposer()
+    rng = np.random.default_rng(2)
+    (program,), _ = proposer.propose(_context(proposer.spec), 1, rng)
+    parent = proposer.genome_of(program)
+    weak_stage1 = ScoredCandidate(program=program, theta={}, train_score=1.0, val_score=1.0,
+                                  terms={"stage_acc/0": 1.0, "within_prog/0": 1.0, "stage_acc/1": 0.0,
+                                         "within_prog/1": -1.0, "stage_acc/2": 1.0, "within_prog/2": 1.0})
+    changed = []
+    for _ in range(40):
+        child = proposer._mutate(parent, weak_stage1, rng)
+        changed.extend(k for k in range(3) if child.blocks[k] != parent.blocks[k])
+    counts = np.bincount(changed, minlength=3)
+    assert counts[1] > counts[0] + counts[2]
