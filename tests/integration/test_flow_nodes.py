@@ -9,16 +9,10 @@ import pytest
 
 from flora.cli import main as flora_main
 from flora_msgs_py import convert, sensors
-from tests.integration.ros_harness import TestParticipant, launch
+from tests.integration.ros_harness import launch
 
 pytestmark = pytest.mark.slow
 
-
-@pytest.fixture
-def participant(ros_env: dict):
-    p = TestParticipant(int(ros_env["ROS_DOMAIN_ID"]))
-    yield p
-    p.close()
 
 
 def test_one_flow_per_frame_with_the_camera_stamps(tmp_path: Path, ros_env: dict, participant) -> None:

@@ -10,17 +10,11 @@ import pytest
 
 from flora.reward import score_episode
 from flora_msgs_py import convert
-from tests.integration.ros_harness import TestParticipant, launch
+from tests.integration.ros_harness import launch
 from tests.unit.test_reward import FRAGILE, REACH, approach, artifact
 
 STEP_NS = 100_000_000
 
-
-@pytest.fixture
-def participant(ros_env: dict):
-    p = TestParticipant(int(ros_env["ROS_DOMAIN_ID"]))
-    yield p
-    p.close()
 
 
 @pytest.mark.parametrize("source", [REACH, FRAGILE], ids=["reach", "fragile"])

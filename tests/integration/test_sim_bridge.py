@@ -69,12 +69,6 @@ class Learner:
             self.p.spin_until(lambda: len(self.poses) > count, 20, f"the frame after action {self.step}")
 
 
-@pytest.fixture
-def participant(ros_env: dict):
-    p = TestParticipant(int(ros_env["ROS_DOMAIN_ID"]))
-    yield p
-    p.close()
-
 
 def test_actions_move_the_arm_and_bad_actions_hold(tmp_path: Path, ros_env: dict, participant) -> None:
     launcher = participant.watch(launch(graph("lockstep"), tmp_path / "logs", ros_env))
