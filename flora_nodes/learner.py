@@ -48,6 +48,9 @@ class LearnerNodeConfig:
     translation_scale: float = 0.02  # metres per unit of action
     rotation_scale: float = 0.25  # radians per unit of action
     run_dir: str = "runs/learner"
+    demo_dir: str = ""  # demonstration bags (*.mcap) for the demo buffer, relabelled with `artifact`
+    artifact: str = ""  # the reward artifact the demos are relabelled with (the reward node's)
+    roi_spec: str = ""  # RoI spec, for demo bags without a /flora/flow topic
     resume: bool = False
     checkpoint_every: int = 2000  # environment steps between checkpoints
     frame_timeout_s: float = 10.0
@@ -72,7 +75,8 @@ class LearnerNode(Node):
 
         self.cfg = declare_dataclass_parameters(self, LearnerNodeConfig)
         obs_dim = PROPRIO_DIM + FEATURES_PER_ROI * len(self.cfg.roi_names)
-        self.learner = open_run(self.cfg.run_dir, obs_dim, self.cfg.act_dim, self.cfg.rl, self.cfg.resume)
+        self.learner = open_run(self.cfg.run_dir, obs_dim, self.cfg.act_dim, self.cfg.rl, self.cfg.resume,
+                                demo_buffer=self.load_demos())
         self.assembler = TransitionAssembler(self.cfg.roi_names, self.cfg.max_episode_steps)
         self.run_dir = Path(self.cfg.run_dir)
         self.episode = 0
@@ -101,6 +105,26 @@ class LearnerNode(Node):
         self.get_logger().info(f"RLPD on obs {obs_dim} / act {self.cfg.act_dim}, {self.learner.config.num_critics} "
                                f"critics, UTD {self.learner.config.utd_ratio}; run dir {self.run_dir}; "
                                f"{self.learner.env_steps} env steps so far")
+
+    def load_demos(self):
+        """The demo buffer (RLPD's offline half of every batch), or None without ``demo_dir``."""
+        if not self.cfg.demo_dir:
+            return None
+        from flora.artifact import RewardArtifact
+        from flora.rl.demo_bags import demo_episodes
+        from flora.rl.demos import demo_buffer
+
+        bags = sorted(Path(self.cfg.demo_dir).glob("*.mcap"))
+        if not bags or not self.cfg.artifact:
+            raise ValueError(f"demo_dir {self.cfg.demo_dir!r} needs *.mcap bags and the 'artifact' parameter")
+        artifact = RewardArtifact.load(self.cfg.artifact)
+        episodes = demo_episodes(bags, artifact, self.cfg.task or artifact.provenance.get("task", ""),
+                                 self.cfg.roi_spec or None, self.cfg.roi_names, self.cfg.translation_scale,
+                                 self.cfg.rotation_scale, self.cfg.rotation)
+        buffer = demo_buffer(episodes)
+        self.get_logger().info(f"demo buffer: {len(buffer)} transitions from {len(episodes)} demos in "
+                               f"{self.cfg.demo_dir}, relabelled with {self.cfg.artifact}")
+        return buffer
 
     # --- inputs ---------------------------------------------------------------------------------
     def on_joints(self, msg) -> None:

@@ -77,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         "potential": {"artifact": str(artifact)},
         "reward": {"artifact": str(artifact)},
         "learner": {"task": args.task, "run_dir": str(learner_dir), "max_env_steps": env_steps, "roi_names": rois,
-                    "rotation": args.task == "bulb_unscrew"},
+                    "rotation": args.task == "bulb_unscrew", "demo_dir": str(demos), "artifact": str(artifact),
+                    "roi_spec": str(roi_spec)},
     }
     launcher = GraphLauncher(Graph.load(GRAPH, overrides), run_dir / "logs", echo=False)
     try:

@@ -41,6 +41,9 @@ def run_graph(tmp_path: Path, ros_env: dict, name: str, **learner: object) -> Gr
     artifact = tmp_path / "reward.yaml"
     if not artifact.exists():
         hand_written_artifact(artifact)
+    demos = tmp_path / "demos"
+    if not demos.exists():
+        assert flora_main(["sim", "record", "--task", "box_open", "--episodes", "2", "--out", str(demos)]) == 0
     overrides = {
         "sim_franka": {"image_size": 224},
         "tracker": {"roi_spec": str(spec)},
@@ -48,7 +51,8 @@ def run_graph(tmp_path: Path, ros_env: dict, name: str, **learner: object) -> Gr
         "reward": {"artifact": str(artifact)},
         "learner": {"run_dir": str(tmp_path / "run"), "max_episode_steps": 25, "frame_timeout_s": 10.0,
                     "rl.learning_starts": 16, "rl.batch_size": 32, "rl.hidden_dims": [64, 64],
-                    "checkpoint_every": 25, **learner},
+                    "checkpoint_every": 25, "demo_dir": str(demos), "artifact": str(artifact),
+                    "roi_spec": str(spec), **learner},
     }
     launcher = GraphLauncher(Graph.load(GRAPH, overrides), tmp_path / f"logs_{name}",
                              domain_id=int(ros_env["ROS_DOMAIN_ID"]), echo=False)
@@ -72,6 +76,7 @@ def test_lockstep_loop_trains_resumes_and_holds(tmp_path: Path, ros_env: dict) -
     assert rows[-1]["critic_loss"] != ""  # the learner updated
     learner_log = (tmp_path / "logs_first" / "learner.log").read_text()
     assert "abandoning" not in learner_log and "critic updates" in learner_log
+    assert "demo buffer: " in learner_log and "from 2 demos" in learner_log  # RLPD's 50/50 offline half
 
     # Resume: the same run directory continues from the checkpoint, never starting over.
     launcher = run_graph(tmp_path, ros_env, "resumed", max_env_steps=75, resume=True)

@@ -1,0 +1,84 @@
+"""Demonstration bags → RLPD's demo buffer, relabelled with the learned reward.
+
+Per bag: the flows come from the same loader `flora learn` uses (the bag's ``/flora/flow`` or the
+Flow-Generator on its camera topics), the proprioception (pose + gripper width) and the executed
+actions from the bag's driver and ``/flora/action`` topics at the same frame stamps, the
+potentials from the artifact's program (:class:`flora.reward.EpisodePotential`) and the rewards
+from PBRS-MS (:meth:`flora.rl.demos.DemoEpisode.relabelled`) — the online learner's exact
+observation and reward, so demo and online transitions mean the same thing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from flora.artifact import RewardArtifact
+from flora.rl.demos import DemoEpisode
+from flora.rl.observation import build_observation
+
+
+def _proprio_and_actions(path: Path) -> tuple[dict[int, np.ndarray], dict[int, float], dict[int, tuple]]:
+    from flora.bags import BagReader
+    from flora.robot.topics import DriverTopics, FloraTopics
+    from flora_msgs_py import convert, sensors
+
+    driver, topics = DriverTopics(), FloraTopics()
+    poses: dict[int, np.ndarray] = {}
+    widths: dict[int, float] = {}
+    actions: dict[int, tuple] = {}
+    for m in BagReader(path).messages([driver.current_pose, driver.joint_states, topics.action]):
+        if m.topic == driver.current_pose:
+            position, quaternion = sensors.pose_from_msg(m.msg)
+            poses[m.stamp_ns] = np.concatenate([position, quaternion])
+        elif m.topic == driver.joint_states and "gripper_width" in m.msg.name:
+            widths[m.stamp_ns] = float(m.msg.position[list(m.msg.name).index("gripper_width")])
+        elif m.topic == topics.action:
+            actions[m.stamp_ns] = convert.action_from_msg(m.msg)
+    return poses, widths, actions
+
+
+def demo_episodes(
+    bags: Sequence[str | Path], artifact: RewardArtifact, task_spec: str, roi_spec: str | None,
+    roi_names: Sequence[str], translation_scale: float, rotation_scale: float, rotation: bool,
+) -> list[DemoEpisode]:
+    """One relabelled :class:`DemoEpisode` per usable bag (ValueError naming the bag otherwise)."""
+    from flora.flow.roi import RoiSpec
+    from flora.learning.dataset import load_demo
+    from flora.learning.task_spec import TaskSpec
+    from flora.reward import EpisodePotential
+
+    spec = TaskSpec.builtin(task_spec) if not Path(task_spec).is_file() else TaskSpec.load(task_spec)
+    rois = RoiSpec.load(roi_spec) if roi_spec else None
+    out = []
+    for bag in map(Path, bags):
+        demo = load_demo(bag, spec, rois)
+        poses, widths, actions = _proprio_and_actions(bag)
+        potential = EpisodePotential(artifact)
+        observations, potentials, acts = [], [], []
+        for t, (stamp, flow) in enumerate(zip(demo.stamps_ns, demo.flows, strict=True)):
+            stamp = int(stamp)
+            if stamp not in poses:
+                raise ValueError(f"{bag}: no end-effector pose at frame {t} (stamp {stamp})")
+            proprio = np.concatenate([poses[stamp], [widths.get(stamp, 0.0)]])
+            observations.append(build_observation(proprio, flow, roi_names, demo.flows[0]))
+            value = potential.start(flow) if t == 0 else potential(flow)
+            potentials.append(value.potential)
+            if t + 1 < demo.length:
+                if stamp not in actions:
+                    raise ValueError(f"{bag}: no action answering frame {t} (stamp {stamp})")
+                delta, gripper = actions[stamp]
+                scaled = [np.asarray(delta[:3]) / translation_scale]
+                if rotation:
+                    scaled.append(np.asarray(delta[3:6]) / rotation_scale)
+                scaled.append([2.0 * gripper - 1.0])
+                acts.append(np.clip(np.concatenate(scaled), -1.0, 1.0))
+        if len(acts) == 0:
+            continue
+        terminated = bool(demo.successes[-1])
+        out.append(DemoEpisode.relabelled(np.array(observations), np.array(acts), potentials,
+                                          artifact.shaping_config(), terminated,
+                                          env_rewards=demo.successes[1:].astype(float)))
+    return out
