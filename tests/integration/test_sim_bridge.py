@@ -22,11 +22,16 @@ pytestmark = pytest.mark.slow
 LIMITS = BridgeLimits()
 
 
+# A workspace box a few centimetres beyond the home pose (x 0.42 m), so the arm reaches its face quickly.
+WORKSPACE_HIGH = (0.52, 0.35, 0.45)
+
+
 def graph(clock_mode: str, **sim: object) -> list[dict]:
     return [
         {"name": "sim_franka", "module": "flora_nodes.sim_franka",
          "parameters": {"task": "box_open", "clock_mode": clock_mode, "image_size": 64, **sim}},
-        {"name": "franka_bridge", "module": "flora_nodes.franka_bridge", "parameters": {"clock_mode": clock_mode}},
+        {"name": "franka_bridge", "module": "flora_nodes.franka_bridge",
+         "parameters": {"clock_mode": clock_mode, "limits.workspace_high": list(WORKSPACE_HIGH)}},
     ]
 
 
@@ -90,12 +95,19 @@ def test_actions_move_the_arm_and_bad_actions_hold(tmp_path: Path, ros_env: dict
         log = node_log(launcher, "franka_bridge")
         assert "non-finite" in log and "3 (translation) or 6" in log
 
-        # Out of the workspace: pushed along +x for many steps, the arm stops at the box, never beyond.
-        for _ in range(20):
+        # Out of the workspace: a target beyond the box is clipped onto it, never sent; the arm stays inside.
+        from geometry_msgs.msg import PoseStamped
+
+        targets = participant.record(PoseStamped, "/cartesian_impedance_controller/equilibrium_pose")
+        participant.spin_for(0.3)
+        for _ in range(15):
             learner.act([0.03, 0.0, 0.0])
+        target_x = np.array([sensors.pose_from_msg(m)[0][0] for m in targets])
+        assert len(target_x) == 15
+        assert target_x.max() <= WORKSPACE_HIGH[0] + 1e-6
+        assert np.isclose(target_x.max(), WORKSPACE_HIGH[0])  # the box's face was reached and held
         xs = [sensors.pose_from_msg(m)[0][0] for m in learner.poses]
-        assert max(xs) <= LIMITS.workspace_high[0] + 0.005
-        assert learner.position()[0] > LIMITS.workspace_high[0] - 0.01
+        assert max(xs) <= WORKSPACE_HIGH[0] + 0.005
         assert "clipped by" in node_log(launcher, "franka_bridge")
         assert launcher.poll() is None
     finally:
