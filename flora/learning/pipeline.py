@@ -123,7 +123,9 @@ def learn(bags: Sequence[str | Path], spec: TaskSpec, config: LearnConfig | None
         roi_info["spec_file"] = str(roi_spec_path)
     roi_info["flow_source"] = sorted({d.flow_source for d in demos})
     scores: dict[str, Any] = {"train": _scores(best.train), "val": _scores(best.val), "demo": _scores(best.demo),
-                              "stages": dict(best.stages)}
+                              "stages": dict(best.stages), "selection": best.value}
+    if best.invariance is not None:
+        scores["scaled_demo_J_mean"] = best.invariance
     if accuracy is not None:
         scores["label_accuracy"] = accuracy["overall"]
     seconds = time.perf_counter() - t0

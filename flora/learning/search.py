@@ -10,6 +10,13 @@ reflection set handed to the proposer next round (best first, with per-term and 
 and a short description of their potential curves); the best candidate ever seen is kept
 (Algorithm 1's ``v_best``) and returned.
 
+Selection value (a deviation from the paper, on by default, ``invariance_scales``): v_k is
+averaged with J on D_demo *scaled* by 0.85 and 1.15 about the canonical frame's origin. Five
+demonstrations of one setup cannot tell a program that measures "the handle rose 8 cm" from one
+that measures "the handle rose 60 % of its way"; on a bigger or smaller object only the second
+still works. Scaling the demos (what an object of another size does to metric quantities)
+lets the outer loop prefer the invariant structure; θ is still tuned on D_train alone.
+
 Per-stage scores given to the proposer (over D_demo):
 
 * ``stage_acc/k`` — fraction of frames labelled k whose predicted stage is k;
@@ -22,11 +29,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from flora.eval.metrics import spearman
+from flora.flow.motion_flow import MotionFlow
 from flora.learning.bo import BOConfig, maximize_ucb
 from flora.learning.dataset import Demo
 from flora.learning.proposer import ProposalContext, ProposalStats, Proposer, ScoredCandidate
@@ -49,6 +57,7 @@ __all__ = [
     "SearchResult",
     "evaluate",
     "run_search",
+    "scaled_demos",
     "stage_diagnostics",
 ]
 
@@ -88,6 +97,8 @@ class SearchConfig:
     seed: int = 0
     time_limit_s: float = 0.05
     """Sandbox time bound per frame for candidate programs."""
+    invariance_scales: tuple[float, ...] = (0.85, 1.15)
+    """Scene scales of the invariance check in the selection value (empty: the paper's v_k alone)."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "candidates", "top_m", "bo_budget", "bo_initial_points"):
@@ -106,12 +117,15 @@ class CandidateRecord:
     val: SurrogateScore | None = None
     demo: SurrogateScore | None = None
     value: float = -math.inf
-    """v_k: J per trajectory on D_demo (−inf when the program failed)."""
+    """The selection value: J per trajectory on D_demo (the paper's v_k), averaged with the invariance
+    check when one is configured; −inf when the program failed."""
     stages: dict[str, float] = field(default_factory=dict)
     bo_evaluations: int = 0
     bo_failures: int = 0
     seconds: float = 0.0
     error: str = ""
+    invariance: float | None = None
+    """J per trajectory on D_demo with the scene scaled (``SearchConfig.invariance_scales``), mean."""
     curves: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     """(potentials, stages) per demo of D_demo (train first, then val) at θ*."""
 
@@ -119,7 +133,9 @@ class CandidateRecord:
         """The candidate as the reflection set holds it."""
         assert self.train is not None and self.val is not None and self.demo is not None
         terms = {"c_stage": self.demo.mean_stage, "c_prog": self.demo.mean_prog, "c_pbrs": self.demo.mean_pbrs,
-                 "J_demo": self.value, **self.stages}
+                 "J_demo": self.demo.mean, "selection": self.value, **self.stages}
+        if self.invariance is not None:
+            terms["J_scaled"] = self.invariance
         return ScoredCandidate(program=self.program, theta=dict(self.theta), train_score=self.train.mean,
                                val_score=self.val.mean, terms=terms, curve_summary=self.curve_summary(),
                                iteration=self.iteration)
@@ -169,6 +185,21 @@ def stage_diagnostics(curves: Sequence[tuple[np.ndarray, np.ndarray]], labels: S
                 rhos.append(spearman(seg, np.arange(len(seg), dtype=np.float64)) if np.ptp(seg) > 0 else 0.0)
         out[f"stage_acc/{k}"] = hits / total if total else 1.0
         out[f"within_prog/{k}"] = float(np.mean(rhos)) if rhos else 1.0
+    return out
+
+
+def scaled_demos(demos: Sequence[LabelledDemo], factor: float) -> list[LabelledDemo]:
+    """The demos with every point scaled by ``factor`` about the canonical frame's origin (same labels).
+
+    A scene ``factor`` times as large, seen in the same object-centric frame: what an object of
+    another size (the Object-OOD shift) does to the quantities a program measures in metres.
+    Rotations and normalised progress are unchanged by it; absolute thresholds are not.
+    """
+    out = []
+    for d in demos:
+        flows = tuple(MotionFlow(f.names, f.counts, f.points * factor, f.visible, f.canonical_frame_id)
+                      for f in d.demo.flows)
+        out.append(LabelledDemo(replace(d.demo, flows=flows), d.labels))
     return out
 
 
@@ -228,8 +259,13 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
         record.demo = surrogate_objective(
             [(p, s, d.labels) for (p, s), d in zip(record.curves, all_demos, strict=True)], config.gamma,
             config.weights)
-        record.value = record.demo.mean
         record.stages = stage_diagnostics(record.curves, [d.labels for d in all_demos], num_stages)
+        record.value = record.demo.mean
+        if config.invariance_scales:
+            scaled = [evaluate(compiled, record.theta, scaled_demos(all_demos, f), config.gamma, config.weights)[0].mean
+                      for f in config.invariance_scales]
+            record.invariance = float(np.mean(scaled))
+            record.value = 0.5 * (record.demo.mean + record.invariance)
     except (ProgramError, ValueError) as exc:
         record.error = f"fails at θ*: {exc}"
         record.value = -math.inf

@@ -10,6 +10,6 @@ subtasks:
   - name: reach_handle
     description: "move the open gripper to the lid's handle and close it on the handle"
   - name: open_lid
-    description: "rotate the lid up about its hinge on the box, the handle moving up and back in an arc"
+    description: "rotate the lid up about its hinge, the handle moving up and back in an arc"
   - name: opened
-    description: "the lid with its handle is rotated up off the box past the threshold angle"
+    description: "the lid is open past the threshold angle"

@@ -64,7 +64,8 @@ def test_search_tunes_theta_keeps_the_best_and_reflects(splits) -> None:
     # From the second iteration the proposer is given the top-m so far, best first, with per-stage scores.
     first, second = proposer.contexts[0], proposer.contexts[1]
     assert first.reflection == [] and len(second.reflection) == 2
-    assert second.reflection[0].terms["J_demo"] >= second.reflection[1].terms["J_demo"]
+    assert second.reflection[0].terms["selection"] >= second.reflection[1].terms["selection"]
+    assert "J_scaled" in second.reflection[0].terms  # the invariance check on scaled demos
     assert {"stage_acc/1", "within_prog/1", "c_prog"} <= set(second.reflection[0].terms)
     assert "demo 0: p at" in second.reflection[0].curve_summary
     assert len(second.seen_sources) == 3
