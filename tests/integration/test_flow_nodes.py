@@ -68,6 +68,10 @@ def test_one_flow_per_frame_with_the_camera_stamps(tmp_path: Path, ros_env: dict
     assert len(rois) == 1 and list(rois[0].names) == ["gripper", "handle", "box"]
     first, last = convert.motion_flow_from_msg(flows[0]), convert.motion_flow_from_msg(flows[-1])
     dz = np.median(last.roi_points("gripper")[:, 2]) - np.median(first.roi_points("gripper")[:, 2])
-    assert dz < -0.02, f"the gripper went down ~5 cm in the world; its canonical height changed {dz:+.3f} m"
+    by_stamp = {convert.stamp_ns_of(m): sensors.pose_from_msg(m)[0] for m in poses}
+    true_dz = by_stamp[flow_stamps[-1]][2] - by_stamp[flow_stamps[0]][2]  # the TCP's own drop, world z
+    assert true_dz < -0.01, "the arm was commanded down"
+    # z of the canonical frame is the table normal, so the gripper's canonical height follows the drop.
+    assert abs(dz - true_dz) < 0.015, f"canonical height change {dz:+.3f} m vs the TCP's {true_dz:+.3f} m"
     box_shift = np.linalg.norm(np.median(last.roi_points("box"), 0) - np.median(first.roi_points("box"), 0))
     assert box_shift < 0.01  # the fixed box stays put in the object-centric frame
