@@ -12,7 +12,8 @@ Where the flow comes from, per bag:
 2. otherwise the Flow-Generator runs on the bag's RealSense-style camera topics (colour, aligned
    depth, camera info) with the given RoI spec — the same code path as the online tracker node.
 
-Bad input does not stop the others: :func:`load_demos` turns a per-bag failure (not MCAP,
+One bag is one episode (as ``flora sim record`` writes them); a bag with several START events is
+refused. Bad input does not stop the others: :func:`load_demos` turns a per-bag failure (not MCAP,
 truncated or corrupt, missing topics, RoIs the spec does not know, relocation failure) into a
 warning that names the file and the reason, skips that bag, and refuses only when fewer than
 ``min_demos`` usable demonstrations remain (the paper learns from about five).
@@ -175,7 +176,7 @@ def load_demo(
                 f"{path}: has no {flora_topics.flow} topic; give a RoI spec (--roi-spec; make one with "
                 "`flora roi from-sim` or `flora roi make`) to run the Flow-Generator on its camera topics"
             )
-    wanted = {flora_topics.success, flora_topics.ground_truth}
+    wanted = {flora_topics.success, flora_topics.ground_truth, flora_topics.episode_event}
     wanted |= {flora_topics.flow} if use_bag_flow else {camera.color, camera.depth, camera.camera_info}
     flows_by_stamp: dict[int, MotionFlow] = {}
     color: dict[int, np.ndarray] = {}
@@ -185,9 +186,12 @@ def load_demo(
     success_v: list[bool] = []
     truth_t: list[int] = []
     truth_v: list[tuple[int, float]] = []
+    starts = 0
     try:
         for m in reader.messages(wanted):
-            if m.topic == flora_topics.flow:
+            if m.topic == flora_topics.episode_event:
+                starts += int(int(m.msg.event) == convert.EPISODE_START)
+            elif m.topic == flora_topics.flow:
                 flows_by_stamp[m.stamp_ns] = convert.motion_flow_from_msg(m.msg)
             elif m.topic == camera.color:
                 color[m.stamp_ns] = sensors.image_from_msg(m.msg)
@@ -205,6 +209,9 @@ def load_demo(
     except (BagError, ValueError) as exc:
         raise DatasetError(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from exc
 
+    if starts > 1:
+        # A demonstration is one episode: frames of several would run into each other (o_0, labels).
+        raise DatasetError(f"{path}: holds {starts} episodes (EpisodeEvent START); give one episode per bag")
     if use_bag_flow:
         stamps = np.array(sorted(flows_by_stamp), dtype=np.int64)
         flows = [flows_by_stamp[s] for s in stamps]

@@ -29,8 +29,10 @@ compare ``o_t`` with ``o_0`` and are 0 at t = 0 by definition.
 A stage block has a *progress term* — how far the stage has got, in [0, 1]: the mean of one or
 two ``progress(feature, start, goal)`` where ``start`` is the feature's first-frame value
 (``anchor="initial"``, which makes the term independent of where things started) or a parameter
-— and, for every stage after the first, an *entry gate*: one or two threshold conditions on
-features, optionally relative to the first frame. The composition decides the stage:
+— and, for every stage after the first, an *entry gate*: one or two conditions, each a threshold
+on a feature (optionally relative to its first-frame value) or a normalised test on a progress
+term (the previous stage's progress above θ; this stage's own progress above θ). The composition
+decides the stage:
 
 * ``latest`` — the highest stage whose gate holds;
 * ``cascade`` — stages in order, each gate checked only once the previous stage is reached;

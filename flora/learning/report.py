@@ -3,7 +3,8 @@
 Per demo (one row): the potential p_t with the PBRS-MS milestone thresholds; the predicted stage
 against the labels (and the sim's true stage when the bag has it); the shaped reward R'_t from
 :func:`flora.reward.score_episode` — the same evaluation the reward node runs online. A last panel
-shows the search: every candidate's J per demo on D_demo by iteration, and the best so far.
+shows the search: every candidate's selection value v_k (J per demo on D_demo, with the
+invariance check of :mod:`flora.learning.search`) by iteration, and the best so far.
 Rendered with matplotlib's Agg back end (no display needed).
 """
 
@@ -76,7 +77,7 @@ def write_report(path: str | Path, artifact: RewardArtifact, spec: TaskSpec, dem
         ax.plot(np.arange(1, len(result.best_per_iteration) + 1), result.best_per_iteration, color="tab:red",
                 marker="o", label="best so far")
         ax.set_xlabel("iteration")
-        ax.set_ylabel("J per demo on D_demo")
+        ax.set_ylabel("selection value v_k")
         ax.legend(fontsize=7)
         ax.set_title(f"search: {len(result.history)} candidates in {result.seconds:.0f} s", fontsize=9, loc="left")
         axes[-1, 1].axis("off")

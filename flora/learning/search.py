@@ -10,12 +10,15 @@ reflection set handed to the proposer next round (best first, with per-term and 
 and a short description of their potential curves); the best candidate ever seen is kept
 (Algorithm 1's ``v_best``) and returned.
 
-Selection value (a deviation from the paper, on by default, ``invariance_scales``): v_k is
-averaged with J on D_demo *scaled* by 0.85 and 1.15 about the canonical frame's origin. Five
-demonstrations of one setup cannot tell a program that measures "the handle rose 8 cm" from one
-that measures "the handle rose 60 % of its way"; on a bigger or smaller object only the second
-still works. Scaling the demos (what an object of another size does to metric quantities)
-lets the outer loop prefer the invariant structure; θ is still tuned on D_train alone.
+Selection value (a deviation from the paper, on by default): v_k is averaged with J on altered
+copies of D_demo — *scaled* by 0.85 and 1.15 about the canonical frame's origin
+(``invariance_scales``), and *started late*, 30 % into the first stage (``invariance_late_start``).
+Five demonstrations of one setup cannot tell a program that measures "the handle rose 8 cm" or
+"the gripper came down from where the demos started" from one that measures "the handle rose
+60 % of its way" or "the gripper covered its distance to the handle"; on a bigger object or from
+another start only the second kind still works. The altered copies (what another object size and
+another start configuration do to what a program measures) let the outer loop prefer the
+invariant structure; θ is still tuned on D_train alone.
 
 Per-stage scores given to the proposer (over D_demo):
 
@@ -56,6 +59,7 @@ __all__ = [
     "SearchError",
     "SearchResult",
     "evaluate",
+    "late_start_demos",
     "run_search",
     "scaled_demos",
     "stage_diagnostics",
@@ -98,7 +102,10 @@ class SearchConfig:
     time_limit_s: float = 0.05
     """Sandbox time bound per frame for candidate programs."""
     invariance_scales: tuple[float, ...] = (0.85, 1.15)
-    """Scene scales of the invariance check in the selection value (empty: the paper's v_k alone)."""
+    """Scene scales of the invariance check in the selection value."""
+    invariance_late_start: float = 0.3
+    """Fraction of the first stage's frames cut from the start of each demo for the invariance check
+    (0: no such check). With no scales and no late start the selection value is the paper's v_k."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "candidates", "top_m", "bo_budget", "bo_initial_points"):
@@ -203,6 +210,28 @@ def scaled_demos(demos: Sequence[LabelledDemo], factor: float) -> list[LabelledD
     return out
 
 
+def late_start_demos(demos: Sequence[LabelledDemo], fraction: float) -> list[LabelledDemo]:
+    """The demos starting ``fraction`` of the way into their first labelled stage (same labels after).
+
+    As if the episode had begun with the gripper part of the way to the object — what a different
+    start configuration (the Position-OOD shift) does: o_0 is another state, so a program must
+    measure progress from where the episode began, not from where the demos happened to begin.
+    """
+    out = []
+    for d in demos:
+        first = int(np.count_nonzero(np.cumsum(d.labels != d.labels[0]) == 0))  # frames of the first run
+        cut = min(int(fraction * first), d.demo.length - 2)
+        if cut <= 0:
+            out.append(d)
+            continue
+        demo = d.demo
+        out.append(LabelledDemo(replace(
+            demo, flows=demo.flows[cut:], successes=demo.successes[cut:], stamps_ns=demo.stamps_ns[cut:],
+            oracle_stages=None if demo.oracle_stages is None else demo.oracle_stages[cut:],
+            oracle_progress=None if demo.oracle_progress is None else demo.oracle_progress[cut:]), d.labels[cut:]))
+    return out
+
+
 def evaluate(compiled: CompiledPotential, theta: dict[str, float], demos: Sequence[LabelledDemo], gamma: float,
              weights: SurrogateWeights) -> tuple[SurrogateScore, list[tuple[np.ndarray, np.ndarray]]]:
     """J of a compiled program at θ over ``demos``, with each demo's (potentials, stages)."""
@@ -261,10 +290,12 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
             config.weights)
         record.stages = stage_diagnostics(record.curves, [d.labels for d in all_demos], num_stages)
         record.value = record.demo.mean
-        if config.invariance_scales:
-            scaled = [evaluate(compiled, record.theta, scaled_demos(all_demos, f), config.gamma, config.weights)[0].mean
-                      for f in config.invariance_scales]
-            record.invariance = float(np.mean(scaled))
+        variants = [scaled_demos(all_demos, f) for f in config.invariance_scales]
+        if config.invariance_late_start > 0:
+            variants.append(late_start_demos(all_demos, config.invariance_late_start))
+        if variants:
+            record.invariance = float(np.mean([evaluate(compiled, record.theta, v, config.gamma, config.weights)[0].mean
+                                               for v in variants]))
             record.value = 0.5 * (record.demo.mean + record.invariance)
     except (ProgramError, ValueError) as exc:
         record.error = f"fails at θ*: {exc}"

@@ -8,25 +8,37 @@ is specific to a task; a spec it has never seen works the same way.
 Iteration 0 (data-driven initial proposals)
     Every feature of the grammar (:mod:`flora.learning.grammar`) is computed on every training
     frame. For each labelled stage segment the *progress* candidates are the features that change
-    monotonically in time within the segment, consistently across demos and by more than tracking
-    noise (mean within-segment Spearman ρ, scaled down for small changes); the *gate* candidates
-    are the threshold conditions that best separate the segment from the previous one (balanced
-    accuracy, threshold at the middle of the best interval, so it has the most margin). The first
-    candidates combine the best of each, under each composition; the rest swap in runners-up.
+    monotonically in time within the segment, in the same direction in every demo, by much more
+    than their frame-to-frame jitter (mean within-segment Spearman ρ × a signal-to-noise factor);
+    the *gate* candidates are the threshold conditions that best separate the segment from the
+    previous one (balanced accuracy, threshold at the middle of the best interval, so it has the
+    most margin), next to the two normalised gates — "the previous stage's progress is above θ" and
+    "this stage's own progress is above θ" — which do not depend on where things started or on
+    object size. A term starts at the first-frame value of its feature unless the data show the
+    stage begins elsewhere (a lowering that starts from the lifted height: a tuned start).
+    The spec's own words weigh in: a feature of the RoIs a subtask's name or description mentions
+    ranks above one of other RoIs (``reach_handle: move the gripper to the handle`` favours
+    gripper–handle relations over, say, the box's own rotation, which may drift in the demos too).
+    The first candidates combine the best of each, under each composition; the rest swap in
+    runners-up.
 Later iterations (reflection-driven mutation and recombination)
     The parents are the top-m candidates of the reflection set (better ranks more often). The
     per-stage scores the search reports for each (``stage_acc/k``: stage accuracy on frames labelled
     k; ``within_prog/k``: Spearman of p_t against time inside segment k) pick *which* stage to
     change, with weakness as the weight: a stage whose frames are misclassified gets its gate
-    changed (another ranked feature, re-paired RoIs, the comparison flipped, made relative to the
-    first frame, a second condition added or dropped), a stage whose potential is not monotone
-    gets its progress term changed (another feature, re-paired RoIs, the start anchored to the first
-    frame or tuned, a second feature averaged in or dropped). Sometimes the composition changes;
-    recombination splices stage blocks of two parents.
+    changed (another ranked feature, a normalised gate, re-paired RoIs, the comparison flipped,
+    made relative to the first frame, a second condition added or dropped), a stage whose
+    potential is not monotone gets its progress term changed (another feature, re-paired RoIs,
+    the start tuned or anchored to the first frame, a second feature averaged in or dropped).
+    Sometimes the composition changes; recombination splices stage blocks of two parents.
+
+Parameter bounds come from the training data: gates within the range of values seen (a gate on a
+change since the first frame never below twice the tracking noise, a normalised gate within
+[0.1, 0.95]), goals and starts within the values seen (a goal beyond them would keep a finished
+stage's progress short of 1). The BO inner loop tunes θ within them.
 
 Every proposal is rendered to program TEXT and checked by the sandbox (``validate_program``)
-before it is returned — the same path an LLM reply takes. Parameter bounds and warm starts come
-from the training data; the BO inner loop tunes them.
+before it is returned — the same path an LLM reply takes.
 """
 
 from __future__ import annotations
@@ -62,6 +74,11 @@ from flora.learning.task_spec import TaskSpec
 from flora.potential import PotentialProgram, ProgramError, validate_program
 
 __all__ = ["FeatureTable", "GateCandidate", "SymbolicConfig", "SymbolicProposer", "TermCandidate"]
+
+# A relation between two RoIs is best measured whole: one axis of it (how much lower, how far
+# apart horizontally) follows the demonstrator's path — descend, then approach — more than the
+# task, and ranks a little lower as a progress term (gates are not affected).
+_KIND_PRIOR = {"vertical_offset": 0.9, "horizontal_distance": 0.9}
 
 # Changes of about these sizes are tracking noise, not progress (metres, radians).
 _NOISE = {"m": 0.005, "rad": 0.05}
@@ -219,7 +236,8 @@ class SymbolicProposer:
             rho = float(np.mean(rhos))
             if np.sign(rhos).tolist().count(np.sign(rho)) < len(rhos):  # not the same direction in every demo
                 rho *= 0.5
-            score = abs(rho) * min(1.0, float(np.median(snrs))) * self._prior(f, mentioned, 0.4)
+            score = (abs(rho) * min(1.0, float(np.median(snrs))) * self._prior(f, mentioned, 0.4)
+                     * _KIND_PRIOR.get(f.kind, 1.0))
             out.append(TermCandidate(f, score, rho))
         out.sort(key=lambda c: -c.score)
         return out[: max(self.config.alternatives * 3, 12)]
@@ -342,7 +360,7 @@ class SymbolicProposer:
         before the stage), else ``fixed`` — e.g. a lowering that starts from the lifted height."""
         col = self.table.column(f)
         segs = self.table.segments(stage)
-        if not segs:
+        if not segs or stage == 0:
             return "initial"
         start = np.median([col[d][a] for d, a, _ in segs])
         end = np.median([col[d][b - 1] for d, _, b in segs])
@@ -420,7 +438,7 @@ class SymbolicProposer:
         elif op == "repair":
             f = self._random_feature(rng, parts[j].feature)
             parts[j] = TermPart(f, self._anchor_for(stage, f))
-        elif op == "anchor":
+        elif op == "anchor" and stage > 0:  # the first stage starts at the first frame: always "initial"
             parts[j] = TermPart(parts[j].feature, "fixed" if parts[j].anchor == "initial" else "initial")
         elif len(parts) == 2:
             parts.pop(j)

@@ -126,3 +126,21 @@ def test_split_is_60_40_by_trajectory_and_seeded() -> None:
     assert [len(s) for s in split(_demos(3), seed=1)] == [2, 1]
     with pytest.raises(DatasetError):
         split(_demos(1))
+
+
+def test_a_bag_with_several_episodes_is_refused(tmp_path: Path) -> None:
+    from flora.bags import BagWriter
+    from flora_msgs_py import convert
+
+    path = tmp_path / "two.mcap"
+    flows = synthetic.episode(0, steps=4)[0]
+    with BagWriter(path) as bag:
+        for episode in (1, 2):
+            stamp = episode * 10 * synthetic.STEP_NS
+            bag.write("/flora/episode_event", "flora_msgs/msg/EpisodeEvent",
+                      convert.episode_event_fields(convert.EPISODE_START, episode, stamp), stamp)
+            for t, flow in enumerate(flows):
+                s = stamp + (t + 1) * synthetic.STEP_NS
+                bag.write("/flora/flow", "flora_msgs/msg/FlowState", convert.flow_state_fields(flow, s, episode, t), s)
+    with pytest.raises(DatasetError, match=r"two\.mcap: holds 2 episodes"):
+        load_demo(path, synthetic.spec())

@@ -14,7 +14,9 @@ from flora.learning.search import (
     SearchError,
     _inner_loop,
     evaluate,
+    late_start_demos,
     run_search,
+    scaled_demos,
     stage_diagnostics,
 )
 from flora.learning.surrogate import SurrogateWeights
@@ -110,3 +112,16 @@ def test_a_search_where_every_program_fails_says_so(splits) -> None:
     with pytest.raises(SearchError, match="no candidate could be scored"):
         run_search(BrokenProposer(), synthetic.spec(), train, val,
                    SearchConfig(iterations=1, candidates=1, bo_budget=2, bo_initial_points=1), progress=False)
+
+
+def test_invariance_copies_scale_the_scene_and_start_late(splits) -> None:
+    train, _ = splits
+    big = scaled_demos(train, 1.15)
+    np.testing.assert_allclose(big[0].demo.flows[3].points, 1.15 * train[0].demo.flows[3].points)
+    np.testing.assert_array_equal(big[0].labels, train[0].labels)
+    late = late_start_demos(train, 0.5)
+    for d, cut in zip(train, late, strict=True):
+        first = int(np.flatnonzero(d.labels != 0)[0])
+        assert cut.demo.length == d.demo.length - first // 2
+        assert cut.demo.flows[0] is d.demo.flows[first // 2]
+        np.testing.assert_array_equal(cut.labels, d.labels[first // 2:])
