@@ -1,6 +1,7 @@
 """Reward quality of ``flora learn`` on the simulated tasks (paper VI-A; the issue's acceptance).
 
-Per task: record 5 scripted demonstrations (default variant, seeds 0–4), learn a reward artifact
+Per task: record 5 scripted demonstrations (default variant, seeds from 0; a seed whose bag
+``flora learn`` could not use is replaced by the next one and reported), learn a reward artifact
 from them with the symbolic proposer (no LLM, heuristic labels unless ``--labels``), then, for every
 variant, record fresh seeds (from ``--test-seed``, default 100): 10 *successful* scripted episodes
 (scripted episodes that fail are dropped and the next seed tried), 10 *noisy* partial-success
@@ -206,14 +207,22 @@ def main(argv: list[str] | None = None) -> int:
                               "score": "final potential vs final ground-truth progress (primary)",
                               "targets": TARGETS, "variants": {}}
     try:
-        demo_bags = [_record(args.task, "default", "scripted", s, cache / "demos", args.image_size, envs)
-                     for s in range(args.demos)]
+        # The demonstrations: the first --demos seeds (from 0) whose bags `flora learn` can use — their
+        # flow from the Flow-Generator with the task's RoI spec. A bag it would skip (relocation
+        # failed: the benchmark's oracle fallback is for test episodes only) is replaced by the next
+        # seed, as a person would record one more demonstration; skipped seeds are reported.
         demos, skipped = [], []
-        for s, bag in enumerate(demo_bags):
+        seed = 0
+        while len(demos) < args.demos and seed < 2 * args.demos + 5:
+            bag = _record(args.task, "default", "scripted", seed, cache / "demos", args.image_size, envs)
             try:
-                demos.append(_flows(bag, args.task, "default", s, spec, specs, args.image_size, cache / "flows")[0])
+                demo, method = _flows(bag, args.task, "default", seed, spec, specs, args.image_size, cache / "flows")
+                if method != "default spec":
+                    raise DatasetError(f"{bag}: relocation with the task's RoI spec failed (needed: {method})")
+                demos.append(demo)
             except DatasetError as exc:
                 skipped.append((bag, str(exc)))
+            seed += 1
         artifact_path = cache / f"reward_{args.labels.replace('/', '_')}_seed{args.seed}.yaml"
         if artifact_path.is_file() and not args.relearn:
             artifact = RewardArtifact.load(artifact_path)
@@ -231,7 +240,8 @@ def main(argv: list[str] | None = None) -> int:
                          learned.roles, learned.search)
             label_acc = learned.label_accuracy["overall"] if learned.label_accuracy else None
         print(f"learned in {learn_seconds:.0f} s: {artifact.program.description}")
-        result.update(learning_seconds=learn_seconds, label_accuracy=label_acc, program=artifact.program.source,
+        result.update(demos=[d.name for d in demos], skipped_demos=[f"{p.name}: {r}" for p, r in skipped],
+                      learning_seconds=learn_seconds, label_accuracy=label_acc, program=artifact.program.source,
                       theta=dict(artifact.theta), artifact=str(artifact_path), train_val_scores=artifact.scores)
         for variant in args.variants:
             tv = time.perf_counter()
