@@ -83,7 +83,9 @@ def maximize_ucb(
     result = BOResult(best_x=np.asarray(x0 if x0 is not None else (low + high) / 2, dtype=float), best_value=-np.inf)
 
     def evaluate(unit: np.ndarray) -> None:
-        x = low + np.clip(unit, 0.0, 1.0) * (high - low)
+        evaluate_at(low + np.clip(unit, 0.0, 1.0) * (high - low))
+
+    def evaluate_at(x: np.ndarray) -> None:
         try:
             value = float(objective(x))
             if not math.isfinite(value):
@@ -96,8 +98,10 @@ def maximize_ucb(
         if math.isfinite(value) and value > result.best_value:
             result.best_value, result.best_x = value, x
 
-    start = np.clip((result.best_x - low) / span, 0.0, 1.0)
-    evaluate(start)
+    # The warm start is evaluated exactly where it is (clipped into the box), not after a round trip
+    # through the unit cube: that can move it by a rounding error, enough to break a tie in C_prog's
+    # ranks, and θ* must never be worse than the proposer's θ.
+    evaluate_at(np.clip(result.best_x, low, high))
     if dim == 0:
         return result
     generator = torch.Generator().manual_seed(config.seed)

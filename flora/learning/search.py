@@ -271,15 +271,6 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
     # Clip to the declared bounds: the GP works in a unit cube and floating point can step outside.
     record.theta = {n: float(np.clip(v, program.parameter(n).low, program.parameter(n).high))
                     for n, v in zip(names, bo.best_x, strict=True)}
-    # BO evaluates the warm start after a round trip through the unit cube, which can move it by a
-    # rounding error — enough to break a tie in C_prog's ranks. The exact warm start is kept when
-    # nothing BO found beats it, so θ* is never worse than the proposer's θ.
-    try:
-        at_start = objective(x0)
-        if at_start >= objective(np.array([record.theta[n] for n in names])):
-            record.theta = program.defaults()
-    except ProgramError:
-        pass
     try:
         record.train, train_curves = evaluate(compiled, record.theta, train, config.gamma, config.weights)
         record.val, val_curves = evaluate(compiled, record.theta, val, config.gamma, config.weights)

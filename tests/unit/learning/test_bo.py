@@ -69,3 +69,18 @@ def test_bad_config(kwargs: dict) -> None:
 def test_bad_bounds() -> None:
     with pytest.raises(ValueError, match="bad bounds"):
         maximize_ucb(lambda x: 0.0, np.ones(2), np.zeros(2))
+
+
+def test_the_warm_start_is_evaluated_bit_exactly() -> None:
+    # A value whose round trip through the unit cube of these bounds is not exact in floating point.
+    low, high, x0 = np.array([0.0]), np.array([0.3]), np.array([0.092])
+    assert low + (x0 - low) / (high - low) * (high - low) != x0
+    seen: list[float] = []
+    result = maximize_ucb(lambda x: seen.append(float(x[0])) or 0.0, low, high, x0, BOConfig(budget=1))
+    assert seen == [0.092] and result.best_x[0] == 0.092
+
+
+def test_a_warm_start_outside_the_box_is_clipped_into_it() -> None:
+    result = maximize_ucb(lambda x: -float(x[0]), np.array([0.0]), np.array([1.0]), np.array([3.0]),
+                          BOConfig(budget=1))
+    assert result.xs[0][0] == 1.0
