@@ -14,9 +14,13 @@ Metrics (:mod:`flora.eval.metrics`):
 
 * **process alignment**: Spearman ρ of the potential against time, per successful episode, mean;
 * **reward rank**: Spearman ρ over the 30 episodes between the trajectory's score and its reference
-  return. Primary (fixed before measuring): score = the trajectory's **final potential**, reference
-  = the sim's **final ground-truth progress**. Also reported: max potential vs max progress, and
-  the undiscounted shaped return vs max progress;
+  return. Primary (the paper's definition: the model's return against the dense ground-truth
+  return): score = the trajectory's **potential summed over a fixed horizon**, reference = the
+  sim's **ground-truth progress summed over the same horizon** — the horizon is the longest episode
+  of the set, and an episode that ended on success is held in its absorbing success state to the
+  horizon (as Meta-World's episodes run on after success), so a trajectory that succeeds sooner
+  earns more. Also reported: final potential vs final progress (the first cut of this bench), max
+  potential vs max progress, and the undiscounted shaped return vs max progress;
 * **reward difference**: scores min-max normalised over the 30, mean over successful episodes
   minus mean over failed ones (success = the sim's success flag at any step), same score choice.
 
@@ -148,7 +152,16 @@ def _score(artifact: Any, demo: Demo) -> dict[str, Any]:
         "return": float(sum(r.reward for r in rows)), "final_progress": float(prog[-1]),
         "max_progress": float(prog.max()), "process_alignment": float(process_alignment(pot)),
         "invalid_steps": int(sum(not r.valid for r in rows)),
+        "potentials": [round(float(v), 5) for v in pot], "progress": [round(float(v), 5) for v in prog],
     }
+
+
+def _horizon_sums(rows: list[dict[str, Any]]) -> None:
+    """Adds ``horizon_potential`` / ``horizon_progress``: sums over the set's longest episode, the last value held."""
+    horizon = max(r["steps"] for r in rows)
+    for r in rows:
+        for key, series in (("horizon_potential", r["potentials"]), ("horizon_progress", r["progress"])):
+            r[key] = float(np.sum(series) + (horizon - len(series)) * series[-1])
 
 
 def _metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -158,14 +171,16 @@ def _metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "process_alignment": float(np.mean([r["process_alignment"] for r in success])) if success else None,
         "process_alignment_min": float(np.min([r["process_alignment"] for r in success])) if success else None,
     }
-    for name, score, ref in (("final", "final_potential", "final_progress"), ("max", "max_potential", "max_progress"),
+    _horizon_sums(rows)
+    for name, score, ref in (("horizon", "horizon_potential", "horizon_progress"),
+                             ("final", "final_potential", "final_progress"), ("max", "max_potential", "max_progress"),
                              ("return", "return", "max_progress")):
         s = np.array([r[score] for r in rows])
         out[f"reward_rank_{name}"] = float(reward_rank(s, np.array([r[ref] for r in rows])))
         out[f"reward_difference_{name}"] = (float(reward_difference(s, flags)) if 0 < flags.sum() < len(flags)
                                             else None)
-    out["reward_rank"] = out["reward_rank_final"]
-    out["reward_difference"] = out["reward_difference_final"]
+    out["reward_rank"] = out["reward_rank_horizon"]
+    out["reward_difference"] = out["reward_difference_horizon"]
     out["episodes"] = {k: sum(r["set"] == k for r in rows) for k in ("success", "noisy", "random")}
     out["successful_episodes"] = int(flags.sum())
     return out
@@ -204,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     envs: dict = {}
     t0 = time.perf_counter()
     result: dict[str, Any] = {"task": args.task, "image_size": args.image_size, "labels": args.labels,
-                              "score": "final potential vs final ground-truth progress (primary)",
+                              "score": "potential vs ground-truth progress, each summed over the set's longest "
+                                       "episode with ended episodes held in their last state (primary)",
                               "targets": TARGETS, "variants": {}}
     try:
         # The demonstrations: the first --demos seeds (from 0) whose bags `flora learn` can use — their
@@ -268,10 +284,12 @@ def main(argv: list[str] | None = None) -> int:
             metrics.update(relocation=methods, flow_failures=failures[:5], seconds=time.perf_counter() - tv,
                            trajectories=rows)
             result["variants"][variant] = metrics
+            m = {k: float("nan") if v is None else v for k, v in metrics.items() if k.startswith("reward_")}
             print(f"{variant:10s} PA {metrics['process_alignment']:.3f} (min {metrics['process_alignment_min']:.2f})  "
-                  f"rank {metrics['reward_rank']:.3f}  diff {metrics['reward_difference'] or float('nan'):.3f}  | max: "
-                  f"rank {metrics['reward_rank_max']:.3f} diff {metrics['reward_difference_max'] or float('nan'):.3f}"
-                  f" | return: rank {metrics['reward_rank_return']:.3f}  relocation {methods}", flush=True)
+                  f"rank {m['reward_rank']:.3f}  diff {m['reward_difference']:.3f}  | final: rank "
+                  f"{m['reward_rank_final']:.3f} diff {m['reward_difference_final']:.3f}  | max: rank "
+                  f"{m['reward_rank_max']:.3f} diff {m['reward_difference_max']:.3f} | return: rank "
+                  f"{m['reward_rank_return']:.3f}  relocation {methods}", flush=True)
     finally:
         for env in envs.values():
             env.close()
