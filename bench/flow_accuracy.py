@@ -11,10 +11,12 @@ only the rendered RGB-D frames and the intrinsics. Measured:
 * **Cross-variant invariance.** The canonical-frame RoI centroids of the same seed under
   ``position2`` and ``view1`` against ``default``, step by step (truncated to the shorter
   episode): median distance per RoI. Also the gripper→object distance, a relative quantity that
-  needs no frame. ``view1`` moves only the camera, so the scene — and with it the ideal canonical
-  flow — is identical to ``default``; ``position2`` moves the objects, so part of its difference is
-  physical (the gripper starts elsewhere relative to them): the same comparison on the true
-  positions of the tracked points ("truth" columns) shows how much.
+  needs no frame, and each RoI's displacement o_t - o_0 (the motion since the first frame, which
+  does not depend on which faces of a body the camera samples). ``view1`` moves only the camera,
+  so the scene — and with it the ideal canonical flow — is identical to ``default``; ``position2``
+  moves the objects, so part of its difference is physical (the gripper starts elsewhere relative
+  to them): the same comparison on the true positions of the tracked points ("ideal" columns)
+  shows how much.
 * **Relocation.** With the task's default-variant spec (``flora roi from-sim``); when it fails
   (loudly, as designed) the episode is retried with a spec made from that variant's own
   reference frame, and failing that with ground-truth boxes (an oracle) so tracking is still
@@ -236,9 +238,15 @@ def compare(base: dict[str, Any], other: dict[str, Any], object_roi: str) -> dic
         # Only steps where the RoI is tracked in both episodes: a lost RoI's last known place is a
         # flag, not a measurement.
         both = np.array([b[name]["roi_visible"] and o[name]["roi_visible"] for b, o in zip(fb, fo, strict=True)])
-        for key in ("centroid", "centre"):
-            flow_b, flow_o = _series(fb, name, key)[both], _series(fo, name, key)[both]
-            ideal_b, ideal_o = _series(fb, name, f"ideal_{key}")[both], _series(fo, name, f"ideal_{key}")[both]
+        for key in ("centroid", "centre", "displacement"):
+            source = "centroid" if key == "displacement" else key
+            series = {(kind, which): _series(frames, name, f"{prefix}{source}")
+                      for kind, prefix in (("flow", ""), ("ideal", "ideal_"))
+                      for which, frames in (("b", fb), ("o", fo))}
+            if key == "displacement":  # the motion since the first frame: o_t - o_0 of the RoI's centroid
+                series = {k: v - v[0] for k, v in series.items()}
+            flow_b, flow_o = series["flow", "b"][both], series["flow", "o"][both]
+            ideal_b, ideal_o = series["ideal", "b"][both], series["ideal", "o"][both]
             out.setdefault(name, {})[key] = {
                 "steps": int(both.sum()),
                 "flow_cm": _median_norm(flow_o - flow_b),
