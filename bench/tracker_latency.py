@@ -11,10 +11,21 @@ memory; the clock covers only the flow code. Rows, per resolution and point coun
   the MotionFlow), with ``points_per_roi`` chosen to give about that many points.
 
 Each sequence is replayed ``--repeats`` times (the tracker restarted each time); p50/p99 are over
-all frames. The target (issue): p99 <= 10 ms at 640x480 with 128 points. The machine has 2 cores
+all frames.
+
+End to end (``--e2e-frames``, 0 to skip): the same episode, played back and forth so the motion
+stays continuous, is written to an MCAP bag at 30 Hz and replayed in real time by the real
+``bag_player`` process into real ``camera`` → ``roi`` → ``tracker`` (``roi_source: topic``)
+processes over DDS. The latency of a frame is from the moment its last part (camera_info, sent
+after colour and depth) reaches a subscriber in this process to the moment its FlowState does —
+what the camera, roi and tracker hops add on top of the driver's own transport; "dropped" counts
+played frames without a FlowState. The in-process ``generator`` rows are the baseline.
+
+The target (issue): p99 <= 10 ms at 640x480 with 128 points. The machine has 2 cores
 shared with other jobs; OpenCV's thread count is printed and can be set with ``--cv-threads``.
 
-Run: ``MUJOCO_GL=egl python bench/tracker_latency.py --out bench/results/tracker_latency.json``.
+Run: ``MUJOCO_GL=egl python bench/tracker_latency.py --out bench/results/tracker_latency.json``
+(``--points 128 --repeats 3 --e2e-frames 300`` for a shorter run).
 """
 
 from __future__ import annotations
@@ -128,6 +139,137 @@ def time_generator(
     return samples, n
 
 
+E2E_HZ = 30.0
+
+
+def write_replay_bag(path: Path, frames: list[RgbdFrame], k: CameraIntrinsics, n_frames: int) -> list[int]:
+    """``n_frames`` frames at 30 Hz (the episode forwards, backwards, forwards, ...) with one START;
+    returns the frame stamps."""
+    from flora.bags import BagWriter
+    from flora.robot.topics import CameraTopics, FloraTopics
+    from flora_msgs_py import convert, sensors
+
+    cam, flora = CameraTopics(), FloraTopics()
+    cycle = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))
+    step_ns, t0 = int(1e9 / E2E_HZ), 1_000_000_000
+    stamps = []
+    with BagWriter(path, compression="lz4") as bag:
+        bag.write(flora.episode_event, "flora_msgs/msg/EpisodeEvent",
+                  convert.episode_event_fields(convert.EPISODE_START, 1, t0, task=TASK), t0)
+        for i in range(n_frames):
+            f, stamp = frames[cycle[i % len(cycle)]], t0 + i * step_ns
+            bag.write(cam.color, "sensor_msgs/msg/Image", sensors.rgb_image_fields(f.rgb, stamp, "camera"), stamp)
+            bag.write(cam.depth, "sensor_msgs/msg/Image", sensors.depth_image_fields(f.depth, stamp, "camera"), stamp)
+            bag.write(cam.camera_info, "sensor_msgs/msg/CameraInfo", sensors.camera_info_fields(k, stamp, "camera"),
+                      stamp)
+            stamps.append(stamp)
+    return stamps
+
+
+def end_to_end(label: str, frames: list[RgbdFrame], k: CameraIntrinsics, spec, n_frames: int,
+               workdir: Path) -> dict[str, Any]:
+    """Bag replay at 30 Hz → camera → roi → tracker as real processes; latency and dropped frames."""
+    import rclpy
+    from flora_msgs.msg import FlowState
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import CameraInfo
+
+    from flora.robot.topics import CameraTopics, FloraTopics
+    from flora_msgs_py import convert
+    from launch_scripts.environment import FASTDDS_PROFILE, private_domain_id
+    from launch_scripts.launcher import Graph, GraphLauncher
+
+    # This process is a participant too: loopback discovery and the large shared-memory segment.
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
+    cam, flora = CameraTopics(), FloraTopics()
+    spec_path = spec.save(workdir / f"{label}.roi.yaml")
+    bag = workdir / f"{label}.mcap"
+    stamps = write_replay_bag(bag, frames, k, n_frames)
+    domain = private_domain_id(os.getpid() + len(label))
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("latency_probe", context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    ready: dict[int, float] = {}
+    flowed: dict[int, float] = {}
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(CameraInfo, cam.camera_info,
+                             lambda m: ready.setdefault(convert.stamp_ns_of(m), time.monotonic()), qos)
+    node.create_subscription(FlowState, flora.flow,
+                             lambda m: flowed.setdefault(convert.stamp_ns_of(m), time.monotonic()), qos)
+    pipeline = GraphLauncher(Graph.from_dict({"nodes": [
+        {"name": "camera", "module": "flora_nodes.camera", "parameters": {"report_period_s": 1.0}},
+        {"name": "roi", "module": "flora_nodes.roi", "parameters": {"roi_spec": str(spec_path)}},
+        {"name": "tracker", "module": "flora_nodes.tracker",
+         "parameters": {"roi_spec": str(spec_path), "roi_source": "topic"}},
+    ]}), workdir / f"logs_{label}", domain_id=domain, echo=False)
+    player = None
+    try:
+        pipeline.start()
+        deadline = time.monotonic() + 120
+        while not (node.count_subscribers(flora.rgbd) >= 2 and node.count_subscribers(flora.episode_event) >= 2
+                   and node.count_subscribers(cam.camera_info) >= 2 and node.count_publishers(flora.flow) >= 1):
+            if pipeline.poll() or time.monotonic() > deadline:
+                raise RuntimeError(f"pipeline did not come up: {pipeline.failure or 'timeout'}")
+            executor.spin_once(timeout_sec=0.05)
+        player = GraphLauncher(Graph.from_dict({"nodes": [{
+            "name": "bag_player", "module": "flora_nodes.bag_player", "main": True,
+            "parameters": {"bag": str(bag), "rate": 1.0, "wait_for": [cam.color, cam.depth, cam.camera_info,
+                                                                       flora.episode_event]}}]}),
+            workdir / f"logs_{label}_player", domain_id=domain, echo=False)
+        player.start()
+        deadline = time.monotonic() + 120 + n_frames / E2E_HZ
+        while not player.finished and time.monotonic() < deadline:
+            if player.poll() or pipeline.poll():
+                raise RuntimeError(player.failure or pipeline.failure)
+            executor.spin_once(timeout_sec=0.01)
+        settle = time.monotonic() + 10.0  # let the last frames through
+        while len(flowed) < len(stamps) and time.monotonic() < settle:
+            executor.spin_once(timeout_sec=0.01)
+        time.sleep(1.5)  # one more camera report
+    finally:
+        if player is not None:
+            player.stop()
+        pipeline.stop()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        bag.unlink(missing_ok=True)  # hundreds of MB at 640x480
+    # Where frames were lost: the camera's own count of frames it forwarded (its last report).
+    import re
+
+    reports = re.findall(r"frames: (\d+) forwarded", (workdir / f"logs_{label}" / "camera.log").read_text())
+    latency = [flowed[s] - ready[s] for s in stamps if s in flowed and s in ready]
+    row: dict[str, Any] = {"resolution": label, "stage": "e2e bag→camera→roi→tracker", "frames": len(stamps),
+                           "frames_seen": sum(s in ready for s in stamps),
+                           "camera_forwarded": int(reports[-1]) if reports else None,
+                           "dropped": sum(s not in flowed for s in stamps), "rate_hz": E2E_HZ}
+    if latency:
+        row.update(stats(latency))
+    # The episode's first frame costs a relocation and a start (hundreds of ms): the backlog it leaves
+    # drains over the next frames. The steady state is after the first second.
+    steady = [flowed[s] - ready[s] for s in stamps[int(E2E_HZ):] if s in flowed and s in ready]
+    if steady:
+        row["steady"] = stats(steady)
+    row["dropped_at"] = _ranges([i for i, s in enumerate(stamps) if s not in flowed])
+    return row
+
+
+def _ranges(indices: list[int]) -> list[list[int]]:
+    """[0, 1, 2, 7] → [[0, 2], [7, 7]]."""
+    out: list[list[int]] = []
+    for i in indices:
+        if out and i == out[-1][1] + 1:
+            out[-1][1] = i
+        else:
+            out.append([i, i])
+    return out
+
+
 def stats(samples: list[float]) -> dict[str, float]:
     ms = 1000.0 * np.asarray(samples)
     return {
@@ -144,6 +286,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=10, help="replays of each episode per configuration")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--cv-threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
+    parser.add_argument("--e2e-frames", type=int, default=300,
+                        help="frames of the end-to-end run through real node processes at 30 Hz (0: skip)")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     if args.cv_threads is not None:
@@ -183,6 +327,21 @@ def main(argv: list[str] | None = None) -> int:
                 results["rows"].append(
                     {"resolution": label, "points": int(npts), "requested_points": n, "stage": stage, **row}
                 )
+        if args.e2e_frames > 0:
+            import tempfile
+
+            with tempfile.TemporaryDirectory(prefix="flora_e2e_") as tmp:
+                row = end_to_end(label, frames, k, spec, args.e2e_frames, Path(tmp))
+            results.setdefault("e2e", []).append(row)
+            print(f"{label:<10}{'':>7}  {'e2e':<12}{row.get('p50_ms', float('nan')):>8.2f}"
+                  f"{row.get('p99_ms', float('nan')):>8.2f}{row.get('max_ms', float('nan')):>8.2f}{row['frames']:>8}"
+                  f"  camera→roi→tracker processes at {E2E_HZ:g} Hz: {row['dropped']} of {row['frames']} frames "
+                  f"without a FlowState (frame ranges {row['dropped_at']}; the camera forwarded "
+                  f"{row['camera_forwarded']})")
+            if "steady" in row:
+                st = row["steady"]
+                print(f"{label:<10}{'':>7}  {'e2e steady':<12}{st['p50_ms']:>8.2f}{st['p99_ms']:>8.2f}"
+                      f"{st['max_ms']:>8.2f}{st['n']:>8}  after the first second")
     target = [
         r
         for r in results["rows"]

@@ -47,6 +47,14 @@ class BagMessage:
     msg: Any  # decoded message: attributes named like the .msg fields
 
 
+@dataclass(frozen=True)
+class SerializedBagMessage:
+    topic: str
+    type_name: str  # "pkg/msg/Type"
+    log_time_ns: int
+    data: bytes  # CDR, as rclpy publishes it (``Publisher.publish(bytes)``)
+
+
 class BagWriter:
     """Writes one MCAP bag. Use as a context manager; ``close`` writes the summary and index.
 
@@ -203,6 +211,29 @@ class BagReader:
 
     def metadata(self) -> dict[str, dict[str, str]]:
         return {r.name: dict(r.metadata) for r in self._records() if isinstance(r, Metadata)}
+
+    def serialized(self, topics: Iterable[str] | None = None) -> Iterator[SerializedBagMessage]:
+        """Messages as stored (CDR bytes, not decoded) in file order: what a player re-publishes."""
+        wanted = None if topics is None else set(topics)
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        for record in self._records():
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    raise BagError(f"{self.path}: message on unknown channel {record.channel_id}")
+                if wanted is not None and channel.topic not in wanted:
+                    continue
+                schema = schemas.get(channel.schema_id)
+                if schema is None:
+                    raise BagError(f"{self.path}: channel {channel.topic} has no schema")
+                if channel.message_encoding != "cdr":
+                    raise BagError(f"{self.path}: {channel.topic} is {channel.message_encoding}, not cdr")
+                yield SerializedBagMessage(channel.topic, schema.name, record.log_time, bytes(record.data))
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """Decoded messages in file order (the order they were written)."""

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import array
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from flora.flow.motion_flow import MotionFlow
+
+if TYPE_CHECKING:
+    from flora.flow.relocate import RoiLocation
 
 NS_PER_S = 1_000_000_000
 EPISODE_START = 0
@@ -128,6 +131,20 @@ def roi_masks_from_msg(msg: Any) -> list[np.ndarray | None]:
         data = np.frombuffer(bytes(image.data), dtype=np.uint8)
         out.append(data.reshape(int(image.height), int(image.width)) > 0)
     return out
+
+
+def roi_locations_from_msg(msg: Any) -> dict[str, RoiLocation]:
+    """RoiArray → the RoI locations a FlowGenerator starts from (no transform: it is not sent)."""
+    from flora.flow.relocate import RoiLocation
+    from flora.flow.roi import Box
+
+    names, boxes, scores = rois_from_msg(msg)
+    masks = roi_masks_from_msg(msg) or [None] * len(names)
+    methods = list(msg.methods) if len(msg.methods) == len(names) else [""] * len(names)
+    if len(masks) != len(names):
+        raise ValueError(f"RoiArray: {len(masks)} masks for {len(names)} RoIs")
+    return {n: RoiLocation(n, Box(*(float(v) for v in boxes[i])), float(scores[i]), methods[i], None, mask=masks[i])
+            for i, n in enumerate(names)}
 
 
 def potential_state_fields(

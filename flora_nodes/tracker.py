@@ -10,6 +10,16 @@ episode. Frames that fell outside any episode are kept briefly and replayed when
 them arrives, so the first frame is never lost (in lockstep the sim would wait for it forever). A
 frame first taken as the end of the previous episode is published again under the new one;
 consumers go by the ``episode`` counter and drop the stale copy.
+
+RoI source: with ``roi_source: self`` (default) the tracker relocates on each episode's first
+frame and publishes the RoiArray. With ``roi_source: topic`` the ``roi`` node relocates and the
+tracker takes its RoiArray (matched by ``episode``) and starts the generator from those RoIs on
+the same frame; frames wait (at most ``roi_wait_frames``) until the RoiArray arrives. An RoiArray
+without RoIs is the roi node's "relocation failed": the episode is skipped. RoIs relocated on a
+later frame than the tracker's first (the roi node missed frames) start the episode on that later
+frame; RoIs from an earlier frame are used with a warning.
+
+Rerun: ``rerun`` names an .rrd file to log each frame, the RoIs and the tracked points to.
 """
 
 from __future__ import annotations
@@ -24,6 +34,7 @@ from flora.flow.generator import FlowConfig
 from flora.robot.topics import FloraTopics
 from flora_msgs_py import convert, sensors
 from flora_nodes.node_support import declare_dataclass_parameters, run_node
+from flora_nodes.roi import make_relocator, roi_qos
 
 REPLAY_FRAMES = 30  # recent frames kept for a START that arrives after them
 
@@ -33,10 +44,23 @@ class TrackerNodeConfig:
     """Parameters of the ``tracker`` node (``flow.*`` are the Flow-Generator's, see FlowConfig)."""
 
     roi_spec: str = ""  # path of the task's RoI spec (flora roi from-sim / make)
-    relocator: str = "sift"  # "sift" or "dinov2"
+    relocator: str = "sift"  # "sift" or "dinov2" (roi_source: self)
     dino_weights: str = ""  # local DINOv2 weights directory for relocator=dinov2
+    roi_source: str = "self"  # "self": relocate here; "topic": take the roi node's RoiArray
+    roi_wait_frames: int = 90  # roi_source topic: frames held while an episode's RoiArray is awaited
+    rerun: str = ""  # path of an .rrd file to log frames, RoIs and tracked points to (empty: off)
+    # Frames the RgbdFrame subscription queues: an episode's first frame (relocation, seeding) takes
+    # far longer than a frame period, and the frames behind it must wait, not be overwritten.
+    queue_depth: int = 100
     flow: FlowConfig = field(default_factory=FlowConfig)
     flora: FloraTopics = field(default_factory=FloraTopics)
+
+    def __post_init__(self) -> None:
+        if self.roi_source not in ("self", "topic"):
+            raise ValueError(f"roi_source must be 'self' or 'topic', got {self.roi_source!r}")
+        if self.roi_wait_frames < 1 or self.queue_depth < 1:
+            raise ValueError(f"roi_wait_frames and queue_depth must be >= 1, got {self.roi_wait_frames}, "
+                             f"{self.queue_depth}")
 
 
 class TrackerNode(Node):
@@ -51,36 +75,67 @@ class TrackerNode(Node):
         self.cfg = declare_dataclass_parameters(self, TrackerNodeConfig)
         if not self.cfg.roi_spec:
             raise ValueError("parameter 'roi_spec' (path of the task's RoI spec) is required")
-        relocator = None
-        if self.cfg.relocator == "dinov2":
-            from flora.flow.dino import DinoRelocator
-
-            relocator = DinoRelocator(self.cfg.dino_weights)
-        elif self.cfg.relocator != "sift":
-            raise ValueError(f"relocator must be 'sift' or 'dinov2', got {self.cfg.relocator!r}")
+        relocator = make_relocator(self.cfg.relocator, self.cfg.dino_weights) if self.cfg.roi_source == "self" \
+            else None
         spec = RoiSpec.load(self.cfg.roi_spec)
         self.episodes = EpisodeFlow(FlowGenerator(spec, self.cfg.flow, relocator), implicit_start=False)
         self.recent: deque = deque(maxlen=REPLAY_FRAMES)
+        self.held: deque = deque()  # roi_source topic: frames waiting for their episode's RoiArray
+        self.given: dict[int, tuple[int, dict | None]] = {}  # episode → (stamp, RoIs; None: relocation failed)
         self.frames = 0
         self.failures = 0
+        self.viz = None
+        if self.cfg.rerun:
+            from flora.viz import RerunLog
+
+            self.viz = RerunLog(self.cfg.rerun, "flora_tracker")
         qos = QoSProfile(depth=30, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_flow = self.create_publisher(FlowState, self.cfg.flora.flow, qos)
-        self.pub_rois = self.create_publisher(RoiArray, self.cfg.flora.rois, qos)
-        self.create_subscription(RgbdFrame, self.cfg.flora.rgbd, self.on_frame, qos)
+        self.pub_rois = None
+        if self.cfg.roi_source == "self":
+            self.pub_rois = self.create_publisher(RoiArray, self.cfg.flora.rois, qos)
+        else:
+            self.create_subscription(RoiArray, self.cfg.flora.rois, self.on_rois, roi_qos(8))
+        self.create_subscription(RgbdFrame, self.cfg.flora.rgbd, self.on_frame,
+                                 QoSProfile(depth=self.cfg.queue_depth, reliability=ReliabilityPolicy.RELIABLE))
         self.create_subscription(EpisodeEvent, self.cfg.flora.episode_event, self.on_event, qos)
-        self.get_logger().info(f"RoI spec {self.cfg.roi_spec} ({', '.join(spec.names)}), {self.cfg.relocator} "
-                               f"relocation; {self.cfg.flora.rgbd} → {self.cfg.flora.flow}")
+        source = f"{self.cfg.relocator} relocation" if self.cfg.roi_source == "self" else \
+            f"RoIs from {self.cfg.flora.rois}"
+        self.get_logger().info(f"RoI spec {self.cfg.roi_spec} ({', '.join(spec.names)}), {source}; "
+                               f"{self.cfg.flora.rgbd} → {self.cfg.flora.flow}")
 
     def on_event(self, msg) -> None:
         stamp = convert.stamp_ns_of(msg)
         self.episodes.on_event(msg.event, msg.episode, stamp)
         if msg.event == convert.EPISODE_START:
             # Frames of this episode that arrived before its START went nowhere or into the old
-            # episode: run them again, now as the new episode's first frames.
-            late = [m for m in self.recent if convert.stamp_ns_of(m) >= stamp]
+            # episode (or wait for an older episode's RoIs, which can no longer start): run them
+            # again, now as the new episode's first frames.
+            held = list(self.held)
+            self.held.clear()
+            dropped = sum(convert.stamp_ns_of(m) < stamp for m in held)
+            if dropped:
+                self.get_logger().error(f"episode {msg.episode} started while {dropped} frames still waited for an "
+                                        "earlier episode's RoIs: those frames are dropped")
+            late = {id(m): m for m in [*self.recent, *held] if convert.stamp_ns_of(m) >= stamp}
             self.recent.clear()
-            for frame in late:
+            for frame in sorted(late.values(), key=convert.stamp_ns_of):
                 self.process(frame)
+
+    def on_rois(self, msg) -> None:
+        stamp = convert.stamp_ns_of(msg)
+        try:
+            rois = convert.roi_locations_from_msg(msg) if len(msg.names) else None
+        except ValueError as exc:
+            self.get_logger().error(f"RoiArray of episode {msg.episode}: {exc}; treated as a failed relocation")
+            rois = None
+        self.given[int(msg.episode)] = (stamp, rois)
+        for old in sorted(self.given)[:-8]:  # a few recent episodes are enough
+            del self.given[old]
+        held = list(self.held)
+        self.held.clear()
+        for frame in held:  # in arrival order; a frame of a later episode may be held again
+            self.process(frame)
 
     def on_frame(self, msg) -> None:
         self.recent.append(msg)
@@ -88,6 +143,30 @@ class TrackerNode(Node):
 
     def process(self, msg) -> None:
         stamp = convert.stamp_ns_of(msg)
+        rois = None
+        if self.cfg.roi_source == "topic":
+            if self.held:  # keep the order: nothing overtakes a frame that waits
+                self.hold(msg)
+                return
+            episode = self.episodes.starting_episode(stamp)
+            if episode is not None:
+                if episode not in self.given:
+                    self.hold(msg)
+                    return
+                rois_stamp, rois = self.given[episode]
+                if rois is None:
+                    self.failures += 1
+                    outcome = self.episodes.fail_start(stamp, "the roi node could not relocate the RoIs")
+                    self.get_logger().error(f"episode {outcome.episode} frame {stamp}: {outcome.error}; "
+                                            "episode skipped")
+                    return
+                if rois_stamp > stamp:  # the roi node started this episode on a later frame: so do we
+                    self.get_logger().warning(f"episode {episode}: frame {stamp} dropped, the RoIs were relocated "
+                                              f"on the later frame {rois_stamp}")
+                    return
+                if rois_stamp < stamp:
+                    self.get_logger().warning(f"episode {episode}: RoIs were relocated on frame {rois_stamp}, "
+                                              f"the episode starts here on frame {stamp}")
         try:
             rgb = sensors.image_from_msg(msg.color)
             depth = sensors.image_from_msg(msg.depth)
@@ -95,7 +174,7 @@ class TrackerNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"frame {stamp}: {exc}; skipped")
             return
-        outcome = self.episodes.on_frame(rgb, depth, intrinsics, stamp)
+        outcome = self.episodes.on_frame(rgb, depth, intrinsics, stamp, rois=rois)
         if outcome is None:
             return
         if outcome.error:
@@ -106,14 +185,37 @@ class TrackerNode(Node):
         self.frames += 1
         if outcome.started:
             rois = self.episodes.generator.rois
-            self.pub_rois.publish(convert.to_ros("flora_msgs/msg/RoiArray", convert.roi_array_fields(
-                list(rois), [[r.box.x, r.box.y, r.box.w, r.box.h] for r in rois.values()],
-                [r.confidence for r in rois.values()], stamp, outcome.episode, 0,
-                methods=[r.method for r in rois.values()], masks=[r.mask for r in rois.values()])))
-            self.get_logger().info(f"episode {outcome.episode}: relocated " + ", ".join(
-                f"{n} ({r.method}, {r.confidence:.2f})" for n, r in rois.items()))
+            if self.pub_rois is not None:
+                self.pub_rois.publish(convert.to_ros("flora_msgs/msg/RoiArray", convert.roi_array_fields(
+                    list(rois), [[r.box.x, r.box.y, r.box.w, r.box.h] for r in rois.values()],
+                    [r.confidence for r in rois.values()], stamp, outcome.episode, 0,
+                    methods=[r.method for r in rois.values()], masks=[r.mask for r in rois.values()])))
+            self.get_logger().info(f"episode {outcome.episode}: {'relocated' if self.pub_rois else 'given'} "
+                                   + ", ".join(f"{n} ({r.method}, {r.confidence:.2f})" for n, r in rois.items()))
         self.pub_flow.publish(convert.to_ros("flora_msgs/msg/FlowState", convert.flow_state_fields(
             outcome.flow, stamp, outcome.episode, outcome.step, frame_id=outcome.flow.canonical_frame_id)))
+        if self.viz is not None:
+            try:
+                self.viz.frame(stamp, rgb)
+                if outcome.started:
+                    self.viz.rois(stamp, self.episodes.generator.rois)
+                self.viz.flow(stamp, outcome.flow, self.episodes.generator.point_pixels)
+            except Exception as exc:  # logging must never stop tracking
+                self.get_logger().warning(f"rerun logging failed: {exc}")
+
+    def hold(self, msg) -> None:
+        """Keep a frame until its episode's RoiArray arrives; the oldest goes when too many wait."""
+        self.held.append(msg)
+        if len(self.held) > self.cfg.roi_wait_frames:
+            lost = self.held.popleft()
+            self.failures += 1
+            self.get_logger().error(f"no RoiArray for the episode starting at frame {convert.stamp_ns_of(lost)} "
+                                    f"after {self.cfg.roi_wait_frames} frames: frame dropped (is the roi node up?)",
+                                    throttle_duration_sec=2.0)
+
+    def close(self) -> None:
+        if self.viz is not None:
+            self.viz.close()
 
 
 def main() -> int:

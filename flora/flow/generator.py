@@ -38,6 +38,7 @@ millimetres, aligned to the colour image.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import cv2
@@ -261,15 +262,47 @@ class FlowGenerator:
         return rgb, clean_depth(depth, self.config.min_depth, self.config.max_depth)
 
     # --- t = 0 -------------------------------------------------------------------------------------
-    def start(self, rgb: np.ndarray, depth: np.ndarray, intrinsics, stamp_ns: int) -> MotionFlow:
-        """Begin an episode on its first frame (any previous episode is dropped)."""
+    def relocate(self, rgb: np.ndarray, depth: np.ndarray, intrinsics) -> dict[str, RoiLocation]:
+        """The spec's RoIs in this frame, found exactly as ``start`` finds them (table fit, then the
+        relocator on the pixels above the table); raises RelocationError. The ``roi`` node calls
+        this and sends the result to a tracker, which passes it to ``start(..., rois=...)``."""
+        k = CameraIntrinsics.from_any(intrinsics)
+        rgb, depth = self._inputs(rgb, depth, k)
+        _, above = self._table(depth, k)
+        return self.relocator.relocate(self.spec, rgb, above)
+
+    def _table(self, depth: np.ndarray, k: CameraIntrinsics) -> tuple[Plane, np.ndarray]:
+        """The table plane and the (H, W) mask of pixels above it with depth."""
+        points, _ = lift_image(depth, k, stride=self.config.plane_stride)
+        plane = fit_plane(points, self.config.plane_threshold)
+        return plane, self._above_table(depth, k, plane)
+
+    def _given_rois(self, rois: Mapping[str, RoiLocation], k: CameraIntrinsics) -> dict[str, RoiLocation]:
+        """RoIs relocated elsewhere (the ``roi`` node): every spec RoI, boxes in the image, masks its size."""
+        missing = [n for n in self.spec.names if n not in rois]
+        if missing:
+            raise FlowError(f"given RoIs lack {missing} of the spec's {list(self.spec.names)}")
+        out = {}
+        for name in self.spec.names:
+            loc = rois[name]
+            if loc.box.clipped(k.width, k.height) is None:
+                raise FlowError(f"given RoI {name!r}: box {loc.box.as_list()} lies outside the "
+                                f"{k.width}x{k.height} image")
+            if loc.mask is not None and loc.mask.shape != (k.height, k.width):
+                raise FlowError(f"given RoI {name!r}: mask is {loc.mask.shape}, the image {(k.height, k.width)}")
+            out[name] = loc
+        return out
+
+    def start(self, rgb: np.ndarray, depth: np.ndarray, intrinsics, stamp_ns: int,
+              rois: Mapping[str, RoiLocation] | None = None) -> MotionFlow:
+        """Begin an episode on its first frame (any previous episode is dropped). ``rois``: the
+        RoIs already relocated on this frame (by :meth:`relocate`, in another process); without
+        them the generator relocates itself."""
         cfg = self.config
         k = CameraIntrinsics.from_any(intrinsics)
         rgb, depth = self._inputs(rgb, depth, k)
-        points, _ = lift_image(depth, k, stride=cfg.plane_stride)
-        plane = fit_plane(points, cfg.plane_threshold)
-        above = self._above_table(depth, k, plane)
-        rois = self.relocator.relocate(self.spec, rgb, above)
+        plane, above = self._table(depth, k)
+        rois = self.relocator.relocate(self.spec, rgb, above) if rois is None else self._given_rois(rois, k)
         boxes = {n: rois[n].box for n in self.spec.names}
         names, owner = pixel_owner(boxes, k.width, k.height)
         rng = np.random.default_rng(cfg.seed)
