@@ -2,7 +2,9 @@
 
 ``flora flow extract --bag B --roi-spec R --out F`` replays the camera topics of bag B, relocates
 the RoIs of spec R on each episode's first frame, tracks them, and writes ``/flora/flow``
-(FlowState, canonical frame) and ``/flora/rois`` (RoiArray) to the bag F. Every field of
+(FlowState, canonical frame) and ``/flora/rois`` (RoiArray) to the bag F, with B's success
+signal, episode events, sim ground truth and camera info copied as they are (and the colour and
+depth images with ``--with-images``), so F alone is enough for ``flora learn``. Every field of
 ``flora.flow.generator.FlowConfig`` is an option here, with the same name and default.
 """
 
@@ -39,7 +41,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     extract = commands.add_parser("extract", help="replay a bag through the Flow-Generator, write the flow to a bag")
     extract.add_argument("--bag", type=Path, required=True, help="input MCAP bag (RealSense-style camera topics)")
     extract.add_argument("--roi-spec", type=Path, required=True, help="the task's RoI spec (*.roi.yaml)")
-    extract.add_argument("--out", type=Path, required=True, help="output MCAP bag (/flora/flow, /flora/rois)")
+    extract.add_argument("--out", type=Path, required=True,
+                         help="output MCAP bag (/flora/flow, /flora/rois, and the copied topics)")
+    extract.add_argument("--with-images", action="store_true",
+                         help="copy the colour and depth images too (a bigger bag that can be viewed or replayed)")
     extract.add_argument(
         "--relocator",
         choices=("sift", "dinov2"),
@@ -86,7 +91,7 @@ def run_extract(args: argparse.Namespace) -> int:
             from flora.flow.dino import DinoRelocator
 
             relocator = DinoRelocator(args.dino_weights)
-        report = extract_flow(args.bag, spec, args.out, config, relocator=relocator)
+        report = extract_flow(args.bag, spec, args.out, config, relocator=relocator, with_images=args.with_images)
     except (BagError, RoiSpecError, FileNotFoundError, ValueError) as exc:
         print(f"flora flow extract: {exc}", file=sys.stderr)
         return 2
@@ -102,5 +107,6 @@ def run_extract(args: argparse.Namespace) -> int:
     if not report.episodes:
         print(f"flora flow extract: no camera frames in {args.bag}", file=sys.stderr)
         return 1
-    print(f"wrote {args.out}: {report.flows_written} FlowState messages")
+    copied = ", ".join(f"{n} {t}" for t, n in report.copied.items())
+    print(f"wrote {args.out}: {report.flows_written} FlowState messages; copied from the source: {copied or 'nothing'}")
     return 1 if report.failed else 0

@@ -3,8 +3,10 @@
 Bags → motion flow (the ``/flora/flow`` topic when the bag has it, else the Flow-Generator on the
 camera topics with ``--roi-spec``) → per-step stage labels → 60/40 train/validation split by
 trajectory → Algorithm 1: the proposer's programs, θ tuned by GP-UCB on the training split, the
-best by J on all demos kept → a reward artifact (YAML) and a report PNG. A bag that cannot be
-used is skipped with a warning naming it; fewer than ``--min-demos`` usable bags is an error.
+best by J on all demos kept → a reward artifact (YAML) and a report PNG (and, with ``--rerun``, a
+rerun recording of every demo: frames, tracked points, potential, stage, milestone, shaped reward,
+labels and the sim's truth; :mod:`flora.learning.recording`). A bag that cannot be used is
+skipped with a warning naming it; fewer than ``--min-demos`` usable bags is an error.
 """
 
 from __future__ import annotations
@@ -29,6 +31,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="RoI spec for bags without a /flora/flow topic (flora roi from-sim / flora roi make)")
     parser.add_argument("--report", type=Path, default=None,
                         help="report PNG (default: the artifact's path with .png); 'none' to skip")
+    parser.add_argument("--rerun", type=Path, default=None, metavar="PATH.rrd",
+                        help="also write a rerun recording of every demo scored by the learned reward "
+                        "(open it with `rerun PATH.rrd`)")
+    parser.add_argument("--rerun-no-frames", action="store_true",
+                        help="leave the colour frames out of the rerun recording (a smaller file)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     # Every LearnConfig field is an option, with its documented default: one definition of each.
     for f in dataclasses.fields(LearnConfig):
@@ -100,6 +107,14 @@ def run(args: argparse.Namespace) -> int:
     if str(report).lower() != "none":
         write_report(report, result.artifact, spec, result.demos, result.labels, result.roles, result.search)
         print(f"wrote {report}")
+    if args.rerun is not None:
+        from flora.learning.recording import DemoRecording
+        from flora.reward import score_episode
+
+        with DemoRecording(args.rerun, frames=not args.rerun_no_frames, application_id="flora_learn") as rec:
+            for demo, labels in zip(result.demos, result.labels, strict=True):
+                rec.add(demo, score_episode(result.artifact, list(demo.flows), list(demo.successes)), labels)
+        print(f"wrote {args.rerun} ({len(result.demos)} demos, {rec.frames_logged} colour frames)")
     t = result.timings
     print(f"learning took {result.seconds:.0f} s (flows {t['flows_s']:.0f} s, labels {t['labels_s']:.1f} s, "
           f"search {t['search_s']:.0f} s; {len(result.search.history)} candidates)")

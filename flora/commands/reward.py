@@ -2,12 +2,14 @@
 
 ``flora reward score`` scores bags step by step exactly as the potential and reward nodes do online
 (:func:`flora.reward.score_episode`: o_0 is the bag's first flow frame, PBRS-MS with the artifact's
-γ, K, φ_max and bonuses, the episode ending at the first success) and writes one CSV row per step.
+γ, K, φ_max and bonuses, the episode ending at the first success) and writes one CSV row per step;
+with ``--rerun PATH.rrd`` also a rerun recording of every bag (:mod:`flora.learning.recording`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import sys
 from pathlib import Path
@@ -31,6 +33,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     score.add_argument("--csv", required=True, type=Path, help="output CSV")
     score.add_argument("--roi-spec", type=Path, default=None,
                        help="RoI spec for bags without a /flora/flow topic (the Flow-Generator runs on the camera)")
+    score.add_argument("--rerun", type=Path, default=None, metavar="PATH.rrd",
+                       help="also write a rerun recording: per bag, frames, tracked points, potential, stage, "
+                       "milestone, shaped reward (and the sim's truth when recorded)")
+    score.add_argument("--rerun-no-frames", action="store_true",
+                       help="leave the colour frames out of the rerun recording (a smaller file)")
     score.set_defaults(run=run_score)
 
 
@@ -59,7 +66,12 @@ def run_score(args: argparse.Namespace) -> int:
                     rois=tuple(artifact.roi_spec["names"]), subtasks=(Subtask("any"),))
     args.csv.parent.mkdir(parents=True, exist_ok=True)
     scored = failed = 0
-    with args.csv.open("w", newline="") as f:
+    recording = None
+    if args.rerun is not None:
+        from flora.learning.recording import DemoRecording
+
+        recording = DemoRecording(args.rerun, frames=not args.rerun_no_frames, application_id="flora_reward_score")
+    with args.csv.open("w", newline="") as f, recording if recording is not None else contextlib.nullcontext():
         writer = csv.writer(f)
         writer.writerow(CSV_COLUMNS)
         for bag in args.bags:
@@ -74,6 +86,8 @@ def run_score(args: argparse.Namespace) -> int:
                 writer.writerow((demo.name, r.step, int(demo.stamps_ns[r.step]), f"{r.potential:.6g}", r.stage,
                                  r.milestone, f"{r.reward:.6g}", f"{r.local:.6g}", f"{r.global_:.6g}",
                                  f"{r.env_reward:.6g}", int(bool(demo.successes[r.step])), int(r.valid), r.error))
+            if recording is not None:
+                recording.add(demo, rows)
             ret = sum(r.reward for r in rows)
             invalid = sum(not r.valid for r in rows)
             print(f"{demo.name}: {len(rows)} steps, final potential {rows[-1].potential:.3f}, max "
@@ -81,4 +95,6 @@ def run_score(args: argparse.Namespace) -> int:
                   f"return {ret:.3f}{f', {invalid} invalid steps' if invalid else ''}")
             scored += 1
     print(f"wrote {args.csv} ({scored} bag(s) scored{f', {failed} skipped' if failed else ''})")
+    if recording is not None:
+        print(f"wrote {args.rerun} ({scored} bag(s), {recording.frames_logged} colour frames)")
     return 0 if scored else 1

@@ -16,6 +16,14 @@ Output: ``/flora/flow`` (``flora_msgs/FlowState``, one per frame, header stamp =
 frame's, header frame_id = the canonical frame) and ``/flora/rois`` (``flora_msgs/RoiArray``,
 once per episode). An episode whose relocation fails is reported (with the RoI and its score)
 and skipped — no flow is written for it; out-of-order frames are counted and skipped.
+
+The output is self-contained for reward learning: the source bag's success signal, episode
+events, sim ground truth and camera info (:data:`COPIED_TOPICS`; the colour and depth images too
+with ``with_images``) are copied as they are stored (CDR bytes, not decoded and re-encoded),
+each frame's flow written after the copies that precede that frame in the source, so the output
+keeps the recording's order (a replay of it segments episodes as the source did), and its
+metadata records (``flora.episode``: task, variant, seed …) are carried over. ``flora learn``
+then needs only the output, not the source bag beside it.
 """
 
 from __future__ import annotations
@@ -45,6 +53,10 @@ CAMERA_INFO_TOPIC = CameraTopics().camera_info
 EPISODE_TOPIC = FloraTopics().episode_event
 FLOW_TOPIC = FloraTopics().flow
 ROIS_TOPIC = FloraTopics().rois
+COPIED_TOPICS = (FloraTopics().success, EPISODE_TOPIC, FloraTopics().ground_truth, CAMERA_INFO_TOPIC)
+"""Topics copied from the source bag to the output as they are (what learning needs beside the flow)."""
+IMAGE_TOPICS = (COLOR_TOPIC, DEPTH_TOPIC)
+"""Copied too with ``with_images`` (a bag that can be replayed, viewed or re-extracted)."""
 
 
 @dataclass
@@ -63,6 +75,7 @@ class ExtractReport:
     episodes: list[EpisodeReport] = field(default_factory=list)
     unpaired_frames: int = 0
     truncated_input: bool = False
+    copied: dict[str, int] = field(default_factory=dict)  # source topic -> messages copied to the output
 
     @property
     def flows_written(self) -> int:
@@ -77,6 +90,7 @@ class ExtractReport:
 class _Frame:
     stamp_ns: int
     log_time_ns: int
+    depth_log_time_ns: int
     rgb: np.ndarray
     depth: np.ndarray
     intrinsics: dict[str, Any]
@@ -108,7 +122,12 @@ def _frames_and_events(reader: BagReader, sync_tolerance_ns: int, report: Extrac
             else:
                 color, depth = item
                 yield _Frame(
-                    color.stamp_ns, color.log_time_ns, image_from_msg(color.msg), image_from_msg(depth.msg), intrinsics
+                    color.stamp_ns,
+                    color.log_time_ns,
+                    depth.log_time_ns,
+                    image_from_msg(color.msg),
+                    image_from_msg(depth.msg),
+                    intrinsics,
                 )
 
     topics = [COLOR_TOPIC, DEPTH_TOPIC, CAMERA_INFO_TOPIC, EPISODE_TOPIC]
@@ -145,55 +164,90 @@ def extract_flow(
     relocator: Relocator | None = None,
     tracker: PointTracker | None = None,
     sync_tolerance_ns: int = 5_000_000,
+    with_images: bool = False,
 ) -> ExtractReport:
-    """Replay ``bag`` through a :class:`FlowGenerator` built from ``spec``; write the flow to ``out``."""
+    """Replay ``bag`` through a :class:`FlowGenerator` built from ``spec``; write the flow to ``out``,
+    with the source's :data:`COPIED_TOPICS` (and :data:`IMAGE_TOPICS` when ``with_images``) copied."""
     from flora_msgs_py.convert import flow_state_fields, roi_array_fields
 
+    if Path(out).resolve() == Path(bag).resolve():
+        raise ValueError(f"{out}: the output bag must not be the input bag")
     reader = BagReader(bag)
     report = ExtractReport()
     generator = FlowGenerator(spec, config, relocator=relocator, tracker=tracker)
     episodes = EpisodeFlow(generator)
     current: EpisodeReport | None = None
-    metadata = {"flora.flow_extract": {"source": str(bag), "task": spec.task, "rois": ",".join(spec.names)}}
-    with BagWriter(out, metadata=metadata) as writer:
-        for item in _frames_and_events(reader, sync_tolerance_ns, report):
-            if isinstance(item, BagMessage):
-                episodes.on_event(int(item.msg.event), int(item.msg.episode), item.stamp_ns)
-                continue
-            outcome = episodes.on_frame(item.rgb, item.depth, item.intrinsics, item.stamp_ns)
-            if outcome is None:
-                continue
-            if outcome.started or (outcome.error and not outcome.stale):
-                current = EpisodeReport(episode=outcome.episode)
-                report.episodes.append(current)
-            if outcome.stale:
-                current.stale_frames += 1
-                log.warning("episode %d: %s", outcome.episode, outcome.error)
-                continue
-            if outcome.error:
-                current.error = outcome.error
-                log.error("episode %d: no flow (%s)", outcome.episode, outcome.error)
-                continue
-            if outcome.started:
-                rois = generator.rois
-                current.relocation = {n: (r.method, r.confidence) for n, r in rois.items()}
-                boxes = np.array([[r.box.x, r.box.y, r.box.w, r.box.h] for r in rois.values()])
+    metadata: dict[str, dict[str, str]] = {
+        name: record for name, record in reader.metadata().items() if name != "flora.flow_extract"}
+    copied_topics = COPIED_TOPICS + (IMAGE_TOPICS if with_images else ())
+    metadata["flora.flow_extract"] = {"source": str(bag), "task": spec.task, "rois": ",".join(spec.names),
+                                      "copied_topics": ",".join(copied_topics)}
+    # A second pass over the source yields the copies as stored (CDR bytes). Before a frame's flow is
+    # written, everything up to that frame's colour and depth messages in the source is copied, so the
+    # output keeps the recording's order (a START before the first flow, an END after the last).
+    copies = BagReader(bag).serialized(set(copied_topics) | set(IMAGE_TOPICS))
+    pending = next(copies, None)
+
+    def copy_through(frame: _Frame | None) -> None:
+        """Copy up to and including ``frame``'s colour and depth messages (everything left for None)."""
+        nonlocal pending
+        need = None if frame is None else {(COLOR_TOPIC, frame.log_time_ns), (DEPTH_TOPIC, frame.depth_log_time_ns)}
+        while pending is not None and (need is None or need):
+            if pending.topic in copied_topics:
+                writer.write_serialized(pending.topic, pending.type_name, pending.data, pending.log_time_ns)
+                report.copied[pending.topic] = report.copied.get(pending.topic, 0) + 1
+            if need is not None:
+                need.discard((pending.topic, pending.log_time_ns))
+            pending = next(copies, None)
+
+    try:
+        with BagWriter(out, metadata=metadata) as writer:
+            for item in _frames_and_events(reader, sync_tolerance_ns, report):
+                if isinstance(item, BagMessage):
+                    episodes.on_event(int(item.msg.event), int(item.msg.episode), item.stamp_ns)
+                    continue
+                copy_through(item)
+                outcome = episodes.on_frame(item.rgb, item.depth, item.intrinsics, item.stamp_ns)
+                if outcome is None:
+                    continue
+                if outcome.started or (outcome.error and not outcome.stale):
+                    current = EpisodeReport(episode=outcome.episode)
+                    report.episodes.append(current)
+                if outcome.stale:
+                    current.stale_frames += 1
+                    log.warning("episode %d: %s", outcome.episode, outcome.error)
+                    continue
+                if outcome.error:
+                    current.error = outcome.error
+                    log.error("episode %d: no flow (%s)", outcome.episode, outcome.error)
+                    continue
+                if outcome.started:
+                    rois = generator.rois
+                    current.relocation = {n: (r.method, r.confidence) for n, r in rois.items()}
+                    boxes = np.array([[r.box.x, r.box.y, r.box.w, r.box.h] for r in rois.values()])
+                    writer.write(
+                        ROIS_TOPIC,
+                        "flora_msgs/msg/RoiArray",
+                        roi_array_fields(
+                            list(rois), boxes, [r.confidence for r in rois.values()], item.stamp_ns, outcome.episode, 0
+                        ),
+                        item.log_time_ns,
+                    )
                 writer.write(
-                    ROIS_TOPIC,
-                    "flora_msgs/msg/RoiArray",
-                    roi_array_fields(
-                        list(rois), boxes, [r.confidence for r in rois.values()], item.stamp_ns, outcome.episode, 0
+                    FLOW_TOPIC,
+                    "flora_msgs/msg/FlowState",
+                    flow_state_fields(
+                        outcome.flow,
+                        item.stamp_ns,
+                        outcome.episode,
+                        outcome.step,
+                        frame_id=outcome.flow.canonical_frame_id,
                     ),
                     item.log_time_ns,
                 )
-            writer.write(
-                FLOW_TOPIC,
-                "flora_msgs/msg/FlowState",
-                flow_state_fields(
-                    outcome.flow, item.stamp_ns, outcome.episode, outcome.step, frame_id=outcome.flow.canonical_frame_id
-                ),
-                item.log_time_ns,
-            )
-            current.frames += 1
+                current.frames += 1
+            copy_through(None)
+    finally:
+        copies.close()  # the second pass's file handle
     report.truncated_input = reader.truncated
     return report

@@ -12,6 +12,19 @@ labels, and the symbolic proposer picks its per-stage features from the labelled
     its range, are fitted piecewise-linearly in time with the fewest squared residuals (dynamic
     programming), so each boundary sits where some RoI starts, stops or turns — the gripper
     arriving at the object, the object starting to move, the object starting to descend.
+
+    A line fit alone splits at the wrong kink when a stage holds several motion regimes (carrying
+    a peg is lift, traverse, align; each fits a line of its own, and three pieces for three stages
+    land one boundary mid-carry). So each boundary also pays for the motion *at* it: a demonstrator
+    (a person, a teleoperator, a scripted policy) finishes one subtask and starts the next from
+    rest — closing the gripper, settling above the hole, regrasping — while the regimes inside a
+    subtask flow into each other. The cost of starting a stage at frame b is
+    ``rest_weight`` × (the residual of one line through all frames) × a_b, where a_b ∈ [0, 1] is
+    the fastest RoI's centroid speed around b (median over ``rest_window`` frames against tracking
+    jumps; 1 from ``rest_full_motion`` × the demo's 90th-percentile speed up, so only slowing
+    towards rest, not a slower phase, draws a boundary). The DP then prefers pauses, and the line
+    residual decides *which* pauses when there are more than boundaries (regrasps inside a subtask).
+    Nothing here is per task: the rule uses only the RoIs' flow and the number of subtasks.
 ``oracle``
     The simulator's true stage (``/sim/ground_truth/state``). Sim only; for measuring, never for
     a reward that must work on a real robot.
@@ -54,6 +67,7 @@ __all__ = [
     "label_accuracy",
     "make_labels",
     "oracle_labels",
+    "rest_activity",
     "segment_piecewise_linear",
 ]
 
@@ -76,12 +90,25 @@ class HeuristicConfig:
     """Shortest stage segment, as a fraction of the frames before success (and at least 2 frames)."""
     min_motion: float = 0.005
     """Metres: a signal whose range over the demo is smaller is tracking noise and is not used."""
+    rest_weight: float = 0.15
+    """How strongly stage boundaries are drawn to frames where the RoIs are at rest (module docstring); 0 gives
+    the pure piecewise-linear split."""
+    rest_window: int = 3
+    """Frames of the running median over each RoI's speed before taking the fastest (odd, >= 1)."""
+    rest_full_motion: float = 0.7
+    """Fraction of the demo's 90th-percentile speed at and above which a frame counts as fully moving (cost 1)."""
 
     def __post_init__(self) -> None:
         if self.done_stage not in ("auto", "yes", "no"):
             raise ValueError(f"done_stage must be 'auto', 'yes' or 'no', got {self.done_stage!r}")
         if not 0.0 <= self.min_segment_fraction < 0.5:
             raise ValueError(f"min_segment_fraction must be in [0, 0.5), got {self.min_segment_fraction}")
+        if not self.rest_weight >= 0.0:
+            raise ValueError(f"rest_weight must be >= 0, got {self.rest_weight}")
+        if self.rest_window < 1 or self.rest_window % 2 == 0:
+            raise ValueError(f"rest_window must be an odd number >= 1, got {self.rest_window}")
+        if not 0.0 < self.rest_full_motion <= 1.0:
+            raise ValueError(f"rest_full_motion must be in (0, 1], got {self.rest_full_motion}")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -102,13 +129,46 @@ def oracle_labels(demos: Sequence[Demo], spec: TaskSpec) -> list[np.ndarray]:
 # heuristic
 
 
-def _signals(demo: Demo, upto: int, min_motion: float) -> np.ndarray:
-    """(upto, S) motion signals of the first ``upto`` frames, each scaled to [0, 1] over them."""
+def _centroids(demo: Demo, upto: int) -> np.ndarray:
+    """(upto, R, 3) RoI centroids of the first ``upto`` frames."""
     from flora.potential.primitives import centroid
 
     flows = demo.flows[:upto]
+    return np.array([[centroid(f, n) for n in flows[0].names] for f in flows])
+
+
+def rest_activity(cents: np.ndarray, window: int = 3, full_motion: float = 0.7) -> np.ndarray:
+    """(T,) motion around each frame in [0, 1]: 0 where every RoI is at rest, 1 at full speed.
+
+    ``cents`` is (T, R, 3). Speed of a RoI between frames t and t+1 is its centroid's step; a
+    running median over ``window`` steps removes single-step tracking jumps (an occluded RoI's
+    points slipping at once); the fastest RoI counts; the demo's own pace is the unit: speeds at
+    or above ``full_motion`` × its 90th percentile are 1, so moving phases of different speeds
+    cost the same and only slowing towards rest draws a boundary. Frame b gets the mean of the
+    steps into and out of it (the ends, their one step).
+    """
+    t_len = len(cents)
+    if t_len < 2:
+        return np.zeros(t_len)
+    step = np.linalg.norm(np.diff(cents, axis=0), axis=2)  # (T-1, R)
+    half = window // 2
+    if half:
+        padded = np.concatenate([np.repeat(step[:1], half, 0), step, np.repeat(step[-1:], half, 0)])
+        step = np.median(np.lib.stride_tricks.sliding_window_view(padded, window, axis=0), axis=-1)
+    speed = step.max(axis=1)
+    unit = full_motion * float(np.percentile(speed, 90))
+    speed = np.clip(speed / unit, 0.0, 1.0) if unit > 1e-12 else np.zeros_like(speed)
+    out = np.empty(t_len)
+    out[0], out[-1] = speed[0], speed[-1]
+    out[1:-1] = 0.5 * (speed[:-1] + speed[1:])
+    return out
+
+
+def _signals(demo: Demo, upto: int, min_motion: float, cents: np.ndarray | None = None) -> np.ndarray:
+    """(upto, S) motion signals of the first ``upto`` frames, each scaled to [0, 1] over them."""
+    flows = demo.flows[:upto]
     names = flows[0].names
-    cents = np.array([[centroid(f, n) for n in names] for f in flows])  # (T, R, 3)
+    cents = _centroids(demo, upto) if cents is None else cents  # (T, R, 3)
     columns = [cents[:, r, a] - cents[0, r, a] for r in range(len(names)) for a in range(3)]
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
@@ -146,11 +206,14 @@ def _segment_costs(y: np.ndarray) -> np.ndarray:
     return cost
 
 
-def segment_piecewise_linear(y: np.ndarray, segments: int, min_length: int = 2) -> list[int]:
+def segment_piecewise_linear(y: np.ndarray, segments: int, min_length: int = 2,
+                             boundary_cost: np.ndarray | None = None) -> list[int]:
     """Start frames of the ``segments`` contiguous pieces of ``y`` (T, S) best fitted by lines.
 
     Exact dynamic programming over boundaries; each piece holds at least ``min_length`` frames
-    (shortened when the sequence is too short for that). Returns ``[0, b_1, …, b_{segments-1}]``.
+    (shortened when the sequence is too short for that). ``boundary_cost`` (T,), when given, is
+    added for each piece that starts at that frame (the first piece, at 0, pays nothing): the
+    fit is then traded against where boundaries may fall. Returns ``[0, b_1, …, b_{segments-1}]``.
     """
     t_len = len(y)
     if segments < 1:
@@ -164,7 +227,14 @@ def segment_piecewise_linear(y: np.ndarray, segments: int, min_length: int = 2) 
     cost = _segment_costs(y2) if y2.shape[1] else np.zeros((t_len + 1, t_len + 1))
     idx = np.arange(t_len + 1)
     cost = np.where(idx[None, :] - idx[:, None] >= min_length, cost, np.inf)
-    best = cost[0].copy()  # best[j]: the cheapest single piece covering frames 0..j-1
+    if boundary_cost is not None:
+        boundary_cost = np.asarray(boundary_cost, dtype=np.float64)
+        if boundary_cost.shape != (t_len,):
+            raise ValueError(f"boundary_cost must have one entry per frame ({t_len}), got shape {boundary_cost.shape}")
+        cost = cost + np.append(boundary_cost, 0.0)[:, None]  # a piece i..j-1 pays for starting at i
+    best = cost[0].copy()  # best[j]: the cheapest single piece covering frames 0..j-1 (its start cost unused)
+    if boundary_cost is not None:
+        best -= boundary_cost[0]
     back: list[np.ndarray] = []
     for _ in range(1, segments):
         total = best[:, None] + cost  # (i, j): the best pieces up to i, then one piece i..j-1
@@ -199,9 +269,17 @@ def heuristic_labels(demos: Sequence[Demo], spec: TaskSpec, config: HeuristicCon
             work = k - 1
         else:
             upto, work = d.length, k
-        y = _signals(d, upto, cfg.min_motion)
-        min_len = max(2, math.ceil(cfg.min_segment_fraction * upto))
-        starts = segment_piecewise_linear(y, work, min_len) if upto >= work else list(range(work))
+        if upto >= work:
+            cents = _centroids(d, upto)
+            y = _signals(d, upto, cfg.min_motion, cents)
+            min_len = max(2, math.ceil(cfg.min_segment_fraction * upto))
+            rest = None
+            if cfg.rest_weight > 0.0 and work > 1 and y.shape[1]:
+                one_line = float(_segment_costs(y)[0, upto])  # the residual scale of this demo's signals
+                rest = cfg.rest_weight * one_line * rest_activity(cents, cfg.rest_window, cfg.rest_full_motion)
+            starts = segment_piecewise_linear(y, work, min_len, rest)
+        else:
+            starts = list(range(work))
         labels = _labels_from_starts([min(s, upto) for s in starts], d.length)
         if done and k > 1 and first is not None:
             labels[first:] = k - 1

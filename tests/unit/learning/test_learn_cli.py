@@ -10,6 +10,7 @@ import yaml
 
 from flora.artifact import RewardArtifact
 from flora.cli import main
+from flora.viz import recorded_entities
 from tests.unit.learning import synthetic
 
 FAST = ["--iterations", "1", "--candidates", "2", "--bo-budget", "3", "--quiet"]
@@ -31,7 +32,7 @@ def test_learn_then_score(workdir: Path, capsys: pytest.CaptureFixture[str]) -> 
     bags = sorted(str(p) for p in workdir.glob("demo*.mcap"))
     out = workdir / "reward.yaml"
     code = main(["learn", "--bags", *bags, str(workdir / "junk.mcap"), "--task-spec", str(workdir / "spec.yaml"),
-                 "--out", str(out), "--labels", "oracle", "--seed", "3", *FAST])
+                 "--out", str(out), "--labels", "oracle", "--seed", "3", "--rerun", str(workdir / "learn.rrd"), *FAST])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "skipping junk.mcap" in captured.err and "not an MCAP file" in captured.err
@@ -46,9 +47,18 @@ def test_learn_then_score(workdir: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert prov["proposer"] == "symbolic" and prov["seed"] == 3 and prov["labels"] == "oracle"
     assert len(prov["train"]) == 3 and prov["skipped"][0]["bag"].endswith("junk.mcap")
     assert out.with_suffix(".png").stat().st_size > 10_000
+    entities = recorded_entities(workdir / "learn.rrd")  # every usable demo, with the labels learning used
+    for seed in range(5):
+        steps = len(synthetic.episode(seed)[0])
+        assert entities[f"/demos/demo{seed}/reward/potential"] == entities[f"/demos/demo{seed}/labels/stage"] == steps
+        assert entities[f"/demos/demo{seed}/oracle/stage"] == steps
+    assert not any("junk" in k for k in entities)
 
     table = workdir / "scores.csv"
-    assert main(["reward", "score", "--artifact", str(out), "--bags", bags[0], bags[1], "--csv", str(table)]) == 0
+    recording = workdir / "scores.rrd"
+    assert main(["reward", "score", "--artifact", str(out), "--bags", bags[0], bags[1], "--csv", str(table),
+                 "--rerun", str(recording)]) == 0
+    assert f"wrote {recording} (2 bag(s)" in capsys.readouterr().out
     rows = list(csv.DictReader(table.open()))
     assert {"bag", "step", "potential", "stage", "milestone", "reward"} <= set(rows[0])
     by_bag = {r["bag"] for r in rows}
@@ -57,6 +67,13 @@ def test_learn_then_score(workdir: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert [int(r["step"]) for r in demo0] == list(range(len(synthetic.episode(0)[0])))
     assert float(demo0[-1]["potential"]) > float(demo0[0]["potential"])
     assert int(demo0[-1]["milestone"]) >= 1
+    entities = recorded_entities(recording)
+    assert {k.split("/")[2] for k in entities} == {"demo0", "demo1"}
+    for series in ("potential", "stage", "milestone", "shaped"):
+        assert entities[f"/demos/demo0/reward/{series}"] == len(demo0)
+    assert entities["/demos/demo0/oracle/progress"] == len(demo0)
+    assert entities["/demos/demo0/flow/points"] == len(demo0) + 1  # + the RoI names
+    assert not any(k.endswith("labels/stage") for k in entities)  # scoring has no labels
 
 
 def test_learn_refuses_too_few_demos_and_bad_specs(workdir: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -105,7 +122,12 @@ def test_learn_and_score_on_recorded_sim_episodes(tmp_path: Path, capsys: pytest
     assert artifact.roi_spec["names"] == ["gripper", "handle", "box"]
     assert artifact.roi_spec["flow_source"] == ["generator"]
     table = tmp_path / "scores.csv"
+    recording = tmp_path / "scores.rrd"
     assert main(["reward", "score", "--artifact", str(out), "--bags", str(summary.bags[1]), "--roi-spec", str(roi),
-                 "--csv", str(table)]) == 0
+                 "--csv", str(table), "--rerun", str(recording)]) == 0
     rows = list(csv.DictReader(table.open()))
     assert len(rows) == summary.steps[1] + 1 and rows[-1]["success"] == "1"
+    entities = recorded_entities(recording)  # a sim bag: its colour frames and its truth are in the recording
+    root = "/demos/" + summary.bags[1].stem
+    assert entities[f"{root}/camera/rgb"] == entities[f"{root}/reward/shaped"] == len(rows)
+    assert entities[f"{root}/oracle/stage"] == len(rows)
