@@ -5,7 +5,10 @@ match for one frame; a bag replays them the same way. :class:`RgbdSynchronizer` 
 emits complete frames in stamp order, and keeps the books a robot-learning engineer needs:
 frames dropped because a part never arrived, stale stamps (older than a frame already emitted),
 and gaps in the stamp sequence larger than the expected period (frames the camera or the network
-lost). The ``camera`` node and offline tools share it.
+lost). A stamp far older than the last frame (``rewind_s``) is not stale but a new stream — a bag
+played again, a camera driver restarted on another clock — and starts the pairing afresh (counted
+as a rewind), instead of rejecting every frame from then on. The ``camera`` node and offline tools
+share it.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ class SyncConfig:
     """Unpaired messages kept per stream; older ones are dropped and counted."""
     expected_rate_hz: float = 0.0
     """Camera rate, for counting gaps in the stamp sequence (0: do not count gaps)."""
+    rewind_s: float = 2.0
+    """A stamp this much older than the last frame starts a new stream instead of counting as stale (0: never)."""
 
 
 @dataclass(frozen=True)
@@ -42,6 +47,7 @@ class SyncStats:
     stale: int = 0  # messages stamped at or before the last emitted frame
     missing_info: int = 0  # paired frames held back because no camera_info had arrived yet
     gap_frames: int = 0  # frames missing from the stamp sequence at the expected rate
+    rewinds: int = 0  # times the stamps jumped back by more than rewind_s (a new stream)
     last_stamp_ns: int | None = None
 
 
@@ -66,6 +72,12 @@ class RgbdSynchronizer:
 
     def _add(self, pending: dict[int, Any], stamp_ns: int, msg: Any) -> list[RgbdParts]:
         last = self.stats.last_stamp_ns
+        rewind_ns = self.config.rewind_s * 1e9
+        if last is not None and rewind_ns > 0 and stamp_ns < last - rewind_ns:
+            self.stats.rewinds += 1  # a new stream: what was pending belongs to the old one
+            self.stats.last_stamp_ns = last = None
+            self._colors.clear()
+            self._depths.clear()
         if last is not None and stamp_ns <= last:
             self.stats.stale += 1
             return []

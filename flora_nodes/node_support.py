@@ -15,8 +15,9 @@ from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 T = TypeVar("T")
 
@@ -49,7 +50,11 @@ def declare_dataclass_parameters(node: Node, cls: type[T], prefix: str = "", **o
         if dataclasses.is_dataclass(hints.get(f.name)):
             values[f.name] = declare_dataclass_parameters(node, hints[f.name], prefix=f"{name}.")
             continue
-        value = node.declare_parameter(name, _ros_default(default)).value
+        if isinstance(default, tuple) and not default:
+            # rclpy types an empty list as a byte array, which a list of strings cannot then set.
+            value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY).value or ()
+        else:
+            value = node.declare_parameter(name, _ros_default(default)).value
         if isinstance(default, tuple):
             value = tuple(value)
         elif default is None and value == "":
@@ -58,14 +63,17 @@ def declare_dataclass_parameters(node: Node, cls: type[T], prefix: str = "", **o
     return cls(**values)
 
 
-def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Init rclpy, spin the node until Ctrl-C or SIGTERM, shut down cleanly; exit code 0 on a normal stop."""
+def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None, threads: int = 1) -> int:
+    """Init rclpy, spin the node until Ctrl-C or SIGTERM, shut down cleanly; exit code 0 on a normal stop.
+
+    ``threads > 1`` spins a MultiThreadedExecutor, for a node whose service waits on its own subscriptions.
+    """
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     rclpy.init(args=list(sys.argv if args is None else args))
     node = None
     try:
         node = make_node()
-        rclpy.spin(node)
+        rclpy.spin(node, executor=MultiThreadedExecutor(threads) if threads > 1 else None)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

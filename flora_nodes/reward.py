@@ -4,6 +4,12 @@ Potentials and success signals of the same camera frame share a header stamp; th
 them by stamp and processes frames in order. Step 0 of an episode (its first frame) starts the
 shaper with φ(s_0) and publishes nothing; every later frame publishes the reward of the
 transition into it. A success ends the episode (absorbing terminal, see ``flora.shaping``).
+
+An episode whose step 0 this node did not see (it was started, or restarted, mid-episode) is not
+scored at all: without φ(s_0) and the milestones reached so far its rewards would be silently
+wrong. It says so once and scores again from the next episode's first frame; the learner, which
+watches the reward topic's publishers, ends such an episode as invalid. A frame whose success
+signal was lost (a later one arrived first) is skipped rather than waited for forever.
 """
 
 from __future__ import annotations
@@ -40,6 +46,8 @@ class RewardNode(Node):
             raise ValueError("parameter 'artifact' (path of the reward artifact) is required")
         self.shaping = EpisodeReward(RewardArtifact.load(self.cfg.artifact), self.cfg.terminate_on_success)
         self.episode: int | None = None
+        self.scoring: int | None = None  # the episode whose step 0 started the shaper
+        self.joined: int | None = None  # an episode joined mid-way (reported once)
         self.potentials: dict[int, object] = {}  # stamp → PotentialState waiting for its success signal
         self.successes: dict[int, bool] = {}
         qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -72,9 +80,26 @@ class RewardNode(Node):
             if msg.step == 0:
                 del self.potentials[stamp]
                 self.shaping.start(msg.potential)
+                self.scoring = msg.episode
+                continue
+            if self.scoring != msg.episode:
+                del self.potentials[stamp]
+                self.successes.pop(stamp, None)
+                if self.joined != msg.episode:
+                    self.joined = msg.episode
+                    self.get_logger().warning(
+                        f"joined episode {msg.episode} at step {msg.step} without its first frame (started or "
+                        "restarted mid-episode): not scoring it; scoring resumes with the next episode")
                 continue
             if stamp not in self.successes:
-                return
+                if not any(s > stamp for s in self.successes):
+                    return  # on its way
+                # Success signals come in stamp order: a later one is here, so this one was lost (e.g. sent
+                # before this node's subscription matched). Skip the frame; the next is scored from the last.
+                del self.potentials[stamp]
+                self.get_logger().warning(f"episode {msg.episode} step {msg.step}: its success signal was lost; "
+                                          "frame not scored", throttle_duration_sec=2.0)
+                continue
             del self.potentials[stamp]
             success = self.successes.pop(stamp)
             if self.shaping.done:

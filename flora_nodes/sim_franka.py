@@ -1,9 +1,10 @@
 """``sim_franka``: the simulated Franka behind a real arm's driver interface, plus a RealSense-style camera.
 
 Subscribes the equilibrium pose and the gripper joint command (what the bridge sends a real arm),
-publishes colour, depth (32FC1 metres) and camera_info on the RealSense topic names, joint states,
-the measured end-effector pose, the sparse success signal, and the privileged ground truth on
-``/sim/ground_truth/state`` (for benchmarks and tests only). Serves ``ResetEpisode``.
+publishes colour (rgb8 or bgr8), depth (32FC1 metres or RealSense's 16UC1 millimetres) and
+camera_info on the RealSense topic names, joint states, the measured end-effector pose, the
+sparse success signal, and the privileged ground truth on ``/sim/ground_truth/state`` (for
+benchmarks and tests only). Serves ``ResetEpisode``.
 
 Clock modes: ``lockstep`` advances one control step per command (a pose and the gripper command
 with the same stamp; the gripper may be missing for ``gripper_wait_s``), then renders and
@@ -43,6 +44,9 @@ class SimFrankaConfig:
     clock_mode: str = "lockstep"  # "lockstep" or "realtime"
     rate_hz: float = 10.0  # realtime: control steps (and camera frames) per wall-clock second
     gripper_wait_s: float = 0.05  # lockstep: wait this long for the gripper command matching a pose
+    color_encoding: str = "rgb8"  # "rgb8", or "bgr8" as a RealSense driver may publish
+    depth_encoding: str = "32FC1"  # "32FC1" metres, or "16UC1" millimetres as a RealSense driver publishes
+    publish_success: bool = True  # false: no /flora/success from the sim (a `success` node is the source)
     camera: CameraTopics = field(default_factory=CameraTopics)
     driver: DriverTopics = field(default_factory=DriverTopics)
     flora: FloraTopics = field(default_factory=FloraTopics)
@@ -52,6 +56,10 @@ class SimFrankaConfig:
             raise ValueError(f"clock_mode must be 'lockstep' or 'realtime', got {self.clock_mode!r}")
         if not self.rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
+        if self.color_encoding not in ("rgb8", "bgr8"):
+            raise ValueError(f"color_encoding must be 'rgb8' or 'bgr8', got {self.color_encoding!r}")
+        if self.depth_encoding not in ("32FC1", "16UC1"):
+            raise ValueError(f"depth_encoding must be '32FC1' or '16UC1', got {self.depth_encoding!r}")
 
 
 class SimFrankaNode(Node):
@@ -165,11 +173,22 @@ class SimFrankaNode(Node):
         self.clock_ns += self.step_ns
         frame = sim_frame_messages(step.obs, step.info, self.env, self.clock_ns, self.episode, step.step, self.topics)
         for topic, type_name, fields in frame:
+            if topic == self.cfg.flora.success and not self.cfg.publish_success:
+                continue  # standing in for hardware: success comes from the success node
+            fields = self._encoded(topic, fields, step.obs)
             publisher = self._frame_publishers.get(topic)
             if publisher is None:
                 publisher = self.create_publisher(convert.ros_message_class(type_name), topic, self.qos)
                 self._frame_publishers[topic] = publisher
             publisher.publish(convert.to_ros(type_name, fields))
+
+    def _encoded(self, topic: str, fields: dict, obs: dict) -> dict:
+        """Colour and depth in the configured encodings (a RealSense driver's bgr8 / 16UC1 millimetres)."""
+        if topic == self.cfg.camera.color and self.cfg.color_encoding == "bgr8":
+            return {**fields, "encoding": "bgr8", "data": np.ascontiguousarray(obs["rgb"][..., ::-1]).tobytes()}
+        if topic == self.cfg.camera.depth and self.cfg.depth_encoding == "16UC1":
+            return sensors.depth_image_fields(obs["depth"], self.clock_ns, fields["header"]["frame_id"], "16UC1")
+        return fields
 
     def close(self) -> None:
         self.env.close()

@@ -69,12 +69,21 @@ class Graph:
     nodes: tuple[NodeSpec, ...]
 
     @staticmethod
-    def load(path: str | Path, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Graph:
+    def load(path: str | Path, overrides: Mapping[str, Mapping[str, Any]] | None = None,
+             robot: str | Path | None = None) -> Graph:
+        """``robot``: a robot config (config/robots/*.yaml) whose parameters and extra nodes apply first."""
         path = Path(path)
         try:
             raw = yaml.safe_load(path.read_text())
         except (OSError, yaml.YAMLError) as exc:
             raise GraphError(f"{path}: cannot read graph file: {exc}") from exc
+        if robot is not None and isinstance(raw, dict):
+            from flora.robot.config import RobotConfig, RobotConfigError
+
+            try:
+                raw = RobotConfig.load(robot).apply_to_graph(raw)
+            except RobotConfigError as exc:
+                raise GraphError(str(exc)) from exc
         return Graph.from_dict(raw, str(path), overrides)
 
     @staticmethod
@@ -213,9 +222,10 @@ def _interrupt(signum: int, frame: object) -> None:
 
 
 def run_graph(path: str | Path, log_dir: str | Path, domain_id: int | None = None,
-              overrides: Mapping[str, Mapping[str, Any]] | None = None, timeout_s: float | None = None) -> int:
+              overrides: Mapping[str, Mapping[str, Any]] | None = None, timeout_s: float | None = None,
+              robot: str | Path | None = None) -> int:
     """Run a graph file until a required node dies, ``timeout_s`` passes, Ctrl-C or SIGTERM. Exit code."""
-    graph = Graph.load(path, overrides)
+    graph = Graph.load(path, overrides, robot)
     launcher = GraphLauncher(graph, log_dir, domain_id)
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:

@@ -16,6 +16,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: a private one)")
     parser.add_argument("--log-dir", type=Path, default=None, help="node logs (default: runs/launch-<time>)")
     parser.add_argument("--timeout", type=float, default=None, help="stop the graph after this many seconds")
+    parser.add_argument("--robot", type=Path, default=None, metavar="SETUP.yaml",
+                        help="robot config (config/robots/*.yaml): its topics, limits, … set the graph's parameters")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.PARAM=VALUE",
                         help="override a node parameter (value parsed as YAML); repeatable")
     parser.set_defaults(run=run)
@@ -37,7 +39,8 @@ def run(args: argparse.Namespace) -> int:
 
     log_dir = args.log_dir or Path("runs") / time.strftime("launch-%Y%m%d-%H%M%S")
     try:
-        return run_graph(args.graph, log_dir, args.domain, parse_overrides(args.overrides), args.timeout)
+        return run_graph(args.graph, log_dir, args.domain, parse_overrides(args.overrides), args.timeout,
+                         args.robot)
     except GraphError as exc:
         print(f"flora launch: {exc}")
         return 2

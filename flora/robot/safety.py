@@ -1,8 +1,9 @@
 """Turning learner actions into safe end-effector targets, and holding when actions stop.
 
 The bridge between the learner and an arm's driver owns three guarantees, whatever the learner
-sends: (1) a target never leaves the workspace box and never moves further than the per-step
-limits from the arm's measured pose; (2) malformed actions (NaN, inf, wrong length) are rejected
+sends: (1) a target never leaves the workspace box (whose floor is raised to the table height plus a
+clearance) and never moves further than the per-step limits (and, in realtime, the speed bound) from
+the arm's measured pose; (2) malformed actions (NaN, inf, wrong length) are rejected
 with a reason and the arm holds; (3) when no valid action has arrived for ``watchdog_timeout_s``
 (learner stalled or dead) the arm holds the pose it had when the watchdog fired.
 
@@ -20,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+SPEED_WINDOW_S = 0.1  # the longest gap between commands the speed bound credits (one 10 Hz control period)
+
 
 @dataclass(frozen=True)
 class BridgeLimits:
@@ -29,6 +32,10 @@ class BridgeLimits:
     """Lower corner of the allowed end-effector box, metres, robot base frame."""
     workspace_high: tuple[float, float, float] = (0.75, 0.35, 0.45)
     """Upper corner of the allowed end-effector box, metres."""
+    table_height: float = 0.0
+    """z of the table surface in the base frame, metres (the sim's table top is z = 0)."""
+    table_clearance: float = 0.0
+    """Targets stay at least this far above the table: the floor is max(workspace_low z, table + clearance)."""
     max_step_translation: float = 0.03
     """Largest translation of one command from the measured pose, metres (per axis)."""
     max_step_rotation: float = 0.25
@@ -37,6 +44,10 @@ class BridgeLimits:
     """Commands closer together than 1 / rate are dropped (the driver is not flooded)."""
     watchdog_timeout_s: float = 0.2
     """Hold position when no valid action arrived for this long."""
+    max_translation_speed: float = 0.5
+    """Realtime only, m/s: a command's translation from the measured pose is at most this × the time since the
+    previous command (counted as at most 0.1 s), so the target leads the arm by no more than one period at
+    this speed. The default (5 cm per 10 Hz period) rarely binds; a real arm's config sets it lower."""
 
     def __post_init__(self) -> None:
         low, high = np.asarray(self.workspace_low, float), np.asarray(self.workspace_high, float)
@@ -44,10 +55,31 @@ class BridgeLimits:
             raise ValueError("workspace_low/high must be three finite numbers each")
         if np.any(low >= high):
             raise ValueError(f"workspace_low {tuple(low)} must be below workspace_high {tuple(high)} on every axis")
-        for name in ("max_step_translation", "max_step_rotation", "max_command_rate_hz", "watchdog_timeout_s"):
+        for name in ("max_step_translation", "max_step_rotation", "max_command_rate_hz", "watchdog_timeout_s",
+                     "max_translation_speed"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value}")
+        for name in ("table_height", "table_clearance"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)}")
+        if self.table_clearance < 0:
+            raise ValueError(f"table_clearance must be >= 0, got {self.table_clearance}")
+        if self.floor_z >= high[2]:
+            raise ValueError(
+                f"the workspace box (top z {high[2]}) lies entirely below the table plus clearance "
+                f"({self.table_height} + {self.table_clearance} m)"
+            )
+
+    @property
+    def floor_z(self) -> float:
+        """The lowest z a target may have: the box's bottom or the table plus clearance, whichever is higher."""
+        return max(float(self.workspace_low[2]), float(self.table_height) + float(self.table_clearance))
+
+    @property
+    def low(self) -> np.ndarray:
+        """The effective lower corner of the box (z raised to :attr:`floor_z`)."""
+        return np.array([self.workspace_low[0], self.workspace_low[1], self.floor_z], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -121,6 +153,7 @@ class SafetyFilter:
         min_interval = 1.0 / self.limits.max_command_rate_hz
         if rate_limited and self._last_command_time is not None and now - self._last_command_time < min_interval:
             return None
+        previous = self._last_command_time
         self._last_command_time = now
         self._holding = None
         clipped: list[str] = []
@@ -128,8 +161,17 @@ class SafetyFilter:
         step = np.clip(d[:3], -self.limits.max_step_translation, self.limits.max_step_translation)
         if not np.array_equal(step, d[:3]):
             clipped.append("max_step_translation")
+        if rate_limited:
+            # Speed bound: the time since the previous command, counted as at most one 10 Hz period so a
+            # pause does not license a jump (the step limit above still caps each command).
+            dt = SPEED_WINDOW_S if previous is None else min(max(now - previous, 0.0), SPEED_WINDOW_S)
+            reach = self.limits.max_translation_speed * dt
+            norm = float(np.linalg.norm(step))
+            if norm > reach:
+                step = step * (reach / norm)
+                clipped.append("max_translation_speed")
         wanted = measured.position + step
-        low, high = np.asarray(self.limits.workspace_low), np.asarray(self.limits.workspace_high)
+        low, high = self.limits.low, np.asarray(self.limits.workspace_high)
         position = np.clip(wanted, low, high)
         if not np.array_equal(position, wanted):
             clipped.append("workspace")
@@ -157,6 +199,10 @@ class SafetyFilter:
             return None
         silent = "never received" if self._last_action_time is None else f"{now - self._last_action_time:.3f} s"
         return self._hold(measured, f"watchdog: no valid action for {silent}")
+
+    def hold(self, measured: Pose, reason: str) -> Command:
+        """Hold where the arm is now (e-stop, homing aborted): the same hold a bad action gets."""
+        return self._hold(measured, reason)
 
     def _hold(self, measured: Pose, reason: str) -> Command:
         if self._holding is None:

@@ -45,6 +45,11 @@ class FloraTopics:
     reward: str = "/flora/reward"
     reset_service: str = "/flora/reset_episode"
     ground_truth: str = "/sim/ground_truth/state"
+    estop: str = "/flora/estop"  # std_msgs/Bool: true latches the bridge's hold
+    estop_clear: str = "/flora/estop/clear"  # std_srvs/Trigger: clears the latch while the e-stop reads false
+    go_home: str = "/flora/bridge/go_home"  # std_srvs/Trigger: move to the home pose through the safety filter
+    bridge_status: str = "/flora/bridge/status"  # std_msgs/String (JSON), latched: the bridge's state
+    operator_success: str = "/flora/operator/success"  # std_msgs/Bool: the operator declares success
 
 
 GRIPPER_JOINT_NAME = "gripper"

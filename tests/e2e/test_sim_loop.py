@@ -3,7 +3,6 @@ updates, resumes from its checkpoint, and the arm holds when the learner dies.""
 
 from __future__ import annotations
 
-import csv
 import signal
 import time
 from pathlib import Path
@@ -11,39 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flora.artifact import RewardArtifact
-from flora.cli import main as flora_main
-from flora.potential import ParameterSpec, PotentialProgram
 from flora_msgs_py import sensors
-from launch_scripts.launcher import Graph, GraphLauncher
+from launch_scripts.launcher import GraphLauncher
+from tests.e2e.graphs import episodes as read_episodes
+from tests.e2e.graphs import graph_inputs, start_graph
 from tests.integration.ros_harness import TestParticipant
 
 pytestmark = pytest.mark.slow
-GRAPH = Path(__file__).resolve().parents[2] / "launch_scripts" / "graphs" / "sim_lockstep.yaml"
-REACH = """
-def potential(o_t, o_0, theta):
-    d = distance(o_t, "gripper", "handle")
-    return progress(d, distance(o_0, "gripper", "handle"), theta["goal"]), 0
-"""
-
-
-def hand_written_artifact(path: Path) -> Path:
-    """A real artifact with a simple program (learning one takes minutes; the graph is what is tested here)."""
-    program = PotentialProgram("reach_handle", REACH, (ParameterSpec("goal", 0.0, 0.1, 0.02),))
-    return RewardArtifact(program=program, theta={"goal": 0.02}, gamma=0.99, num_milestones=3, phi_max=1.0,
-                          bonuses=0.1, roi_spec={"names": ["gripper", "handle", "box"]}).save(path)
 
 
 def run_graph(tmp_path: Path, ros_env: dict, name: str, **learner: object) -> GraphLauncher:
-    spec = tmp_path / "box_open.roi.yaml"
-    if not spec.exists():
-        assert flora_main(["roi", "from-sim", "--task", "box_open", "--out", str(spec)]) == 0
-    artifact = tmp_path / "reward.yaml"
-    if not artifact.exists():
-        hand_written_artifact(artifact)
-    demos = tmp_path / "demos"
-    if not demos.exists():
-        assert flora_main(["sim", "record", "--task", "box_open", "--episodes", "2", "--out", str(demos)]) == 0
+    inputs = graph_inputs(tmp_path, demos=True)
+    spec, artifact, demos = inputs["spec"], inputs["artifact"], inputs["demos"]
     overrides = {
         "sim_franka": {"image_size": 224},
         "tracker": {"roi_spec": str(spec)},
@@ -54,15 +32,11 @@ def run_graph(tmp_path: Path, ros_env: dict, name: str, **learner: object) -> Gr
                     "checkpoint_every": 25, "demo_dir": str(demos), "artifact": str(artifact),
                     "roi_spec": str(spec), **learner},
     }
-    launcher = GraphLauncher(Graph.load(GRAPH, overrides), tmp_path / f"logs_{name}",
-                             domain_id=int(ros_env["ROS_DOMAIN_ID"]), echo=False)
-    launcher.start()
-    return launcher
+    return start_graph("sim_lockstep.yaml", overrides, tmp_path / f"logs_{name}", ros_env)
 
 
 def episodes(tmp_path: Path) -> list[dict]:
-    with (tmp_path / "run" / "episodes.csv").open() as f:
-        return list(csv.DictReader(f))
+    return read_episodes(tmp_path / "run")
 
 
 def test_lockstep_loop_trains_resumes_and_holds(tmp_path: Path, ros_env: dict) -> None:

@@ -80,3 +80,13 @@ def test_pending_queues_are_bounded() -> None:
     sync = RgbdSynchronizer(SyncConfig(max_pending=5))
     feed(sync, [("info", 0)] + [("color", i * PERIOD) for i in range(1, 21)])
     assert sync.stats.dropped_color == 15
+
+
+def test_a_stamp_far_in_the_past_starts_a_new_stream_instead_of_stalling_it() -> None:
+    sync = RgbdSynchronizer(SyncConfig(rewind_s=1.0))
+    first = [("info", 0)] + [(k, 100 * PERIOD + i * PERIOD) for i in range(3) for k in ("color", "depth")]
+    assert feed(sync, first) == [100 * PERIOD + i * PERIOD for i in range(3)]
+    assert feed(sync, [("color", 101 * PERIOD), ("depth", 101 * PERIOD)]) == []  # slightly older: stale
+    again = [(k, i * PERIOD) for i in range(3) for k in ("color", "depth")]  # the bag played again
+    assert feed(sync, again) == [0, PERIOD, 2 * PERIOD]
+    assert (sync.stats.stale, sync.stats.rewinds, sync.stats.emitted) == (2, 1, 6)

@@ -10,7 +10,7 @@ from setuptools import find_packages, setup
 PACKAGE = "flora_ros"
 # One executable per node, so `ros2 run flora_ros <node>` works; the list grows with flora_nodes/.
 NODE_EXECUTABLES: list[str] = [
-    "sim_franka", "franka_bridge", "camera", "tracker", "potential", "reward", "recorder", "learner",
+    "sim_franka", "franka_bridge", "camera", "tracker", "potential", "reward", "recorder", "learner", "success",
 ]
 
 setup(

@@ -96,3 +96,44 @@ def test_acting_on_a_frame_that_is_not_waiting_is_refused() -> None:
     asm.start_episode(0)
     with pytest.raises(ValueError, match="no observation at stamp 7"):
         asm.act(7, np.zeros(4))
+
+
+def test_realtime_sums_the_rewards_of_incomplete_frames_and_keeps_per_episode_books() -> None:
+    asm = TransitionAssembler(ROIS, max_steps=100)
+    asm.start_episode(0)
+    deliver(asm, 0, 0, None, 0)
+    obs, _ = asm.poll()
+    asm.act(obs.stamp_ns, np.ones(4))
+    asm.add_proprio(33 * MS, np.full(4, 1, np.float32))  # frame 1: its flow never comes, its reward does
+    asm.add_reward(33 * MS, 0.25, success=False, done=False)
+    deliver(asm, 66 * MS, 2, 0.5, 2)  # frame 2: complete, skipped
+    obs, closed = asm.poll()
+    # The newest complete frame closes the transition, with every reward the reward node published
+    # since the action (frame 1's too): the shaping telescopes.
+    assert obs.step == 2 and closed.stamp_ns == 66 * MS and closed.reward == pytest.approx(0.75)
+    asm.act(66 * MS, np.ones(4))
+    deliver(asm, 99 * MS, 3, 1.0, 3)
+    _, closed = asm.poll()
+    assert closed.reward == pytest.approx(1.0)
+    s = asm.stats
+    assert (s.transitions, s.frames_skipped, s.frames_incomplete, s.rewards_summed) == (2, 0, 1, 1)
+    asm.start_episode(200 * MS)
+    assert asm.stats.transitions == 0  # the books are per episode
+
+
+
+def test_with_a_slop_frames_take_the_nearest_pose_of_an_arm_on_its_own_clock() -> None:
+    asm = TransitionAssembler(ROIS, max_steps=100, proprio_slop_ns=20 * MS)
+    asm.start_episode(0)
+    for t in range(0, 200, 7):  # the arm's state at ~140 Hz, never on a camera stamp
+        asm.add_proprio(t * MS + 1, np.full(4, t, np.float32))
+    asm.add_flow(100 * MS, 0, flow(0))
+    obs, _ = asm.poll()
+    assert obs is not None and obs.vector[0] == 98  # the pose stamped 98 ms + 1 ns, nearest to 100 ms
+    asm.act(obs.stamp_ns, np.zeros(4))
+    asm.add_flow(300 * MS, 1, flow(1))  # no pose within 20 ms of 300 ms yet: the frame waits
+    asm.add_reward(300 * MS, 0.5, success=False, done=False)
+    assert asm.poll() == (None, None)
+    asm.add_proprio(310 * MS, np.full(4, 310, np.float32))
+    obs, closed = asm.poll()
+    assert obs.vector[0] == 310 and closed.reward == pytest.approx(0.5)
