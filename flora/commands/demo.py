@@ -73,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     learner_dir = run_dir / "learner"
     overrides = {
         "sim_franka": {"task": args.task},
+        "roi": {"roi_spec": str(roi_spec)},
         "tracker": {"roi_spec": str(roi_spec)},
         "potential": {"artifact": str(artifact)},
         "reward": {"artifact": str(artifact)},

@@ -207,6 +207,7 @@ class RobotConfig:
             params["potential"] = {"artifact": self.artifact}
             params["reward"] = {"artifact": self.artifact}
         if self.roi_spec:
+            params["roi"] = {"roi_spec": self.roi_spec}
             params["tracker"] = {"roi_spec": self.roi_spec}
         return params
 

@@ -1,7 +1,7 @@
 # The whole FLORA loop against the simulated Franka, in lockstep (deterministic, faster than
-# real time): camera → tracker → potential → reward → learner → franka_bridge → sim_franka.
+# real time): camera → roi → tracker → potential → reward → learner → franka_bridge → sim_franka.
 # Paths (RoI spec, reward artifact, run directory) are set per run, e.g. by `flora demo` or with
-#   flora launch launch_scripts/graphs/sim_lockstep.yaml --set tracker.roi_spec=... --set ...
+#   flora launch launch_scripts/graphs/sim_lockstep.yaml --set roi.roi_spec=... --set tracker.roi_spec=... --set ...
 name: sim_lockstep
 nodes:
   - name: sim_franka
@@ -13,9 +13,12 @@ nodes:
   - name: camera
     module: flora_nodes.camera
     parameters: {reliability: reliable}
+  - name: roi
+    module: flora_nodes.roi
+    parameters: {roi_spec: ""}
   - name: tracker
     module: flora_nodes.tracker
-    parameters: {roi_spec: ""}
+    parameters: {roi_spec: "", roi_source: topic}
   - name: potential
     module: flora_nodes.potential
     parameters: {artifact: ""}

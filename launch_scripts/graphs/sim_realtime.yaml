@@ -1,5 +1,5 @@
 # The whole FLORA loop in realtime against the simulated Franka in realtime mode, the stand-in for a real
-# arm and camera: camera → tracker → potential → success → reward → learner → franka_bridge → sim_franka.
+# arm and camera: camera → roi → tracker → potential → success → reward → learner → franka_bridge → sim_franka.
 # Everything runs on the wall clock, as on the robot PC:
 # - the sim steps and renders at rate_hz whether or not actions come, and publishes the camera as a
 #   RealSense ROS driver does (colour bgr8, aligned depth 16UC1 in millimetres, camera_info, best effort
@@ -11,7 +11,7 @@
 #   many transitions it assembled and how many control steps found no new frame (frames_dropped);
 # - the bridge runs its realtime profile: commands rate-limited, the watchdog holds the arm when actions stop.
 # Paths (RoI spec, reward artifact, run directory) are set per run, e.g.
-#   flora launch launch_scripts/graphs/sim_realtime.yaml --set tracker.roi_spec=... --set ...
+#   flora launch launch_scripts/graphs/sim_realtime.yaml --set roi.roi_spec=... --set tracker.roi_spec=... --set ...
 name: sim_realtime
 nodes:
   - name: sim_franka
@@ -25,9 +25,12 @@ nodes:
   - name: camera
     module: flora_nodes.camera
     parameters: {reliability: best_effort, normalize: true}
+  - name: roi
+    module: flora_nodes.roi
+    parameters: {roi_spec: ""}
   - name: tracker
     module: flora_nodes.tracker
-    parameters: {roi_spec: ""}
+    parameters: {roi_spec: "", roi_source: topic}
   - name: potential
     module: flora_nodes.potential
     parameters: {artifact: ""}

@@ -51,6 +51,7 @@ def realtime_overrides(tmp_path: Path, **learner: Any) -> dict[str, dict[str, An
     """Parameters of sim_realtime.yaml for a test: its inputs, a run directory, a small fast learner."""
     inputs = graph_inputs(tmp_path)
     return {
+        "roi": {"roi_spec": str(inputs["spec"])},
         "tracker": {"roi_spec": str(inputs["spec"])},
         "potential": {"artifact": str(inputs["artifact"])},
         "reward": {"artifact": str(inputs["artifact"])},

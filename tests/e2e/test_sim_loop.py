@@ -24,6 +24,7 @@ def run_graph(tmp_path: Path, ros_env: dict, name: str, **learner: object) -> Gr
     spec, artifact, demos = inputs["spec"], inputs["artifact"], inputs["demos"]
     overrides = {
         "sim_franka": {"image_size": 224},
+        "roi": {"roi_spec": str(spec)},
         "tracker": {"roi_spec": str(spec)},
         "potential": {"artifact": str(artifact)},
         "reward": {"artifact": str(artifact)},
