@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 
 
 def test_one_flow_per_frame_with_the_camera_stamps(tmp_path: Path, ros_env: dict, participant) -> None:
-    from flora_msgs.msg import EpisodeEvent, FlowState, RoiArray
+    from flora_msgs.msg import EpisodeEvent, FlowState, RgbdFrame, RoiArray
     from flora_msgs.srv import ResetEpisode
     from geometry_msgs.msg import PoseStamped
     from sensor_msgs.msg import Image, JointState
@@ -41,6 +41,12 @@ def test_one_flow_per_frame_with_the_camera_stamps(tmp_path: Path, ros_env: dict
                                and node.count_subscribers("/camera/camera/color/image_raw") >= 2
                                and events.get_subscription_count() >= 1 and target.get_subscription_count() >= 1,
                                90, "sim, camera and tracker")
+        # Discovery seen from here does not prove the sim → camera → tracker links have matched each other:
+        # a warm-up episode whose frame reaches /flora/rgbd shows the path is live before the measured one.
+        rgbd = participant.record(RgbdFrame, "/flora/rgbd")
+        participant.spin_until(lambda: participant.node.count_publishers("/flora/rgbd") >= 1, 60, "camera output")
+        participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=2))
+        participant.spin_until(lambda: len(rgbd) >= 1, 60, "a warm-up frame through the camera")
         participant.spin_for(0.5)
         reply = participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=3))
         start = reply.first_frame_stamp.sec * 1_000_000_000 + reply.first_frame_stamp.nanosec

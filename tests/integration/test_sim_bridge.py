@@ -137,6 +137,10 @@ def test_killed_learner_makes_the_arm_hold_within_the_watchdog_time(tmp_path: Pa
     streamer = None
     try:
         poses = participant.record(PoseStamped, "/franka_robot_state_broadcaster/current_pose")
+        targets: list[tuple[float, np.ndarray]] = []  # (receive time, target) of the bridge's equilibrium pose
+        participant.node.create_subscription(
+            PoseStamped, "/cartesian_impedance_controller/equilibrium_pose",
+            lambda m: targets.append((time.monotonic(), sensors.pose_from_msg(m)[0])), 50)
         participant.spin_until(lambda: len(poses) > 5, 60, "the realtime sim")  # realtime: frames keep coming
         streamer = subprocess.Popen([sys.executable, "-c", ACTION_STREAMER, ros_env["ROS_DOMAIN_ID"]], env=ros_env)
         participant.spin_until(lambda: len(poses) > 5 and _moving(poses), 60, "the arm moving under the streamer")
@@ -147,8 +151,18 @@ def test_killed_learner_makes_the_arm_hold_within_the_watchdog_time(tmp_path: Pa
         settled = sensors.pose_from_msg(poses[-1])[0]
         participant.spin_for(1.0)
         assert time.monotonic() - killed_at < 5
+        # The hold is the bridge's: once the watchdog fired, the target it sends no longer moves. The arm
+        # then settles onto that target (under load the sim's pose lags, so its bound is looser).
+        assert targets, "the bridge sent no target while the learner streamed actions"
+        # The watchdog's hold: a target sent after the kill, at the measured pose, and nothing after it moves.
+        after_kill = [t for at, t in targets if at > killed_at]
+        assert after_kill, "no hold command after the learner died"
+        late = [t for at, t in after_kill if at > killed_at + LIMITS.watchdog_timeout_s + 0.3]
+        assert all(np.allclose(t, after_kill[-1], atol=1e-6) for t in late), "the target kept moving"
+        final = sensors.pose_from_msg(poses[-1])[0]
+        assert np.linalg.norm(final - after_kill[-1]) < 0.003, "the arm did not settle on the held pose"
         drift = np.linalg.norm(sensors.pose_from_msg(poses[-1])[0] - settled)
-        assert drift < 0.003, f"arm kept moving {drift:.4f} m after the learner died"
+        assert drift < 0.01, f"arm kept moving {drift:.4f} m after the learner died"
         assert "watchdog: no valid action" in node_log(launcher, "franka_bridge")
     finally:
         if streamer is not None and streamer.poll() is None:
