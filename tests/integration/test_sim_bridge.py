@@ -143,7 +143,8 @@ def test_killed_learner_makes_the_arm_hold_within_the_watchdog_time(tmp_path: Pa
             lambda m: targets.append((time.monotonic(), sensors.pose_from_msg(m)[0])), 50)
         participant.spin_until(lambda: len(poses) > 5, 60, "the realtime sim")  # realtime: frames keep coming
         streamer = subprocess.Popen([sys.executable, "-c", ACTION_STREAMER, ros_env["ROS_DOMAIN_ID"]], env=ros_env)
-        participant.spin_until(lambda: len(poses) > 5 and _moving(poses), 60, "the arm moving under the streamer")
+        participant.spin_until(lambda: len(poses) > 5 and _moving(poses) and len(targets) > 2, 60,
+                               "the arm moving under the streamer")
         streamer.send_signal(signal.SIGKILL)
         streamer.wait(timeout=10)
         killed_at = time.monotonic()
@@ -157,7 +158,7 @@ def test_killed_learner_makes_the_arm_hold_within_the_watchdog_time(tmp_path: Pa
         # The watchdog's hold: a target sent after the kill, at the measured pose, and nothing after it moves.
         after_kill = [t for at, t in targets if at > killed_at]
         assert after_kill, "no hold command after the learner died"
-        late = [t for at, t in after_kill if at > killed_at + LIMITS.watchdog_timeout_s + 0.3]
+        late = [t for at, t in targets if at > killed_at + LIMITS.watchdog_timeout_s + 0.3]
         assert all(np.allclose(t, after_kill[-1], atol=1e-6) for t in late), "the target kept moving"
         final = sensors.pose_from_msg(poses[-1])[0]
         assert np.linalg.norm(final - after_kill[-1]) < 0.003, "the arm did not settle on the held pose"
