@@ -44,8 +44,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
+from flora.eval.flow_cache import load_demo_npz, save_demo_npz
 from flora.eval.metrics import process_alignment, reward_difference, reward_rank
-from flora.flow.motion_flow import MotionFlow
 from flora.learning.config import LearnConfig
 from flora.learning.dataset import DatasetError, Demo, DemoSet, load_demo
 from flora.learning.task_spec import TaskSpec
@@ -75,23 +75,9 @@ def _record(task: str, variant: str, policy: str, seed: int, out: Path, size: in
 
 
 # --- flows (cached per bag) ------------------------------------------------------------------------
-def _save_demo(demo: Demo, method: str, path: Path) -> None:
-    f0 = demo.flows[0]
-    np.savez_compressed(
-        path, names=np.array(f0.names), counts=f0.counts, frame=np.array(f0.canonical_frame_id),
-        points=np.stack([f.points for f in demo.flows]), visible=np.stack([f.visible for f in demo.flows]),
-        successes=demo.successes, stamps=demo.stamps_ns, stages=demo.oracle_stages, progress=demo.oracle_progress,
-        method=np.array(method), bag=np.array(str(demo.bag)))
-
-
-def _load_cached(path: Path) -> tuple[Demo, str]:
-    z = np.load(path, allow_pickle=False)
-    names = tuple(str(n) for n in z["names"])
-    flows = tuple(MotionFlow(names, z["counts"], p, v, str(z["frame"])) for p, v in zip(z["points"], z["visible"],
-                                                                                        strict=True))
-    demo = Demo(bag=Path(str(z["bag"])), flows=flows, successes=z["successes"], stamps_ns=z["stamps"],
-                oracle_stages=z["stages"], oracle_progress=z["progress"], flow_source="generator")
-    return demo, str(z["method"])
+# One cache format for every reward-quality benchmark (flora.eval.flow_cache).
+_save_demo = save_demo_npz
+_load_cached = load_demo_npz
 
 
 def _flows(bag: Path, task: str, variant: str, seed: int, spec: TaskSpec, specs: dict, size: int,

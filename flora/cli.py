@@ -14,11 +14,14 @@ import sys
 from collections.abc import Sequence
 
 COMMAND_MODULES = (
+    "flora.commands.bench",
     "flora.commands.demo",
+    "flora.commands.doctor",
     "flora.commands.flow",
     "flora.commands.info",
     "flora.commands.launch",
     "flora.commands.learn",
+    "flora.commands.operator",
     "flora.commands.program",
     "flora.commands.reward",
     "flora.commands.roi",
