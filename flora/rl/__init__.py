@@ -11,6 +11,7 @@ and declares its parameters from :class:`RLPDConfig`.
 - :mod:`flora.rl.replay`      ``ReplayBuffer`` and ``sample_mixed`` (symmetric demo/online sampling)
 - :mod:`flora.rl.demos`       ``DemoEpisode``, ``demo_buffer``: demonstrations relabelled with the learned reward
 - :mod:`flora.rl.observation` ``build_observation``: proprioception + flow features (never simulator state)
+- :mod:`flora.rl.actions`     ``to_physical`` / ``to_normalised``: policy action ⇄ the bridge's metres, radians, gripper
 - :mod:`flora.rl.learner`     ``RLPDLearner`` (agent + buffers + RNG + counters), ``run_lockstep``
 - :mod:`flora.rl.checkpoint`  ``open_run``, ``save_checkpoint``: atomic, resumable, never overwriting
 """

@@ -49,8 +49,12 @@ class RLPDConfig:
     """Adam learning rate of the critic ensemble."""
     temperature_lr: float = 3e-4
     """Adam learning rate of log α (the SAC temperature)."""
-    init_temperature: float = 1.0
-    """Initial temperature α > 0 (RLPD: 1.0)."""
+    init_temperature: float = 0.01
+    """Initial temperature α > 0. RLPD's Gym runs use 1.0; SERL's real-robot runs use 1e-2, and so does FLORA: its
+    shaped rewards are ~0.01–0.03 per step (PBRS over φ in [0, 1] across a ~30-step demo), so α = 1 makes the
+    entropy bonus ~100× the reward. Measured (bench/rl_sim.py, box_open, dense reward, UTD 2): with 1.0, α was still
+    0.49 after 3000 env steps and the policy's entropy 2.75 nats (near uniform over the 4-D box) — most of a
+    12k-step budget spent acting at random; with 0.01 the entropy reached the target within 3000 steps."""
     target_entropy: float | None = None
     """Entropy target of the temperature loss; None means −act_dim (SAC's heuristic; RLPD uses −act_dim/2)."""
     backup_entropy: bool = False
@@ -58,6 +62,16 @@ class RLPDConfig:
     demo_fraction: float = 0.5
     """Share of every minibatch drawn from the demo buffer (RLPD's symmetric sampling: 0.5). When one buffer is
     empty the whole minibatch comes from the other."""
+    obs_norm: bool = True
+    """Standardise every observation feature with the demo buffer's mean and std, fixed for the run (saved in the
+    agent's state), before it enters the actor or the critics. The features are metres, a quaternion and fractions:
+    over the 5 box_open demos their std is 0.2–5 cm for positions and 0.002 for the quaternion, so raw inputs differ
+    between the states that matter by ~1e-2 of a unit and the first layers barely tell them apart (RLPD's Gym
+    observations are O(1)). Without a demo buffer nothing is standardised. Its effect on learning was not measured
+    apart from ``init_temperature``'s (bench/rl_sim.py ran both changes together)."""
+    obs_norm_min_std: float = 0.01
+    """Floor of the per-feature std used by ``obs_norm`` (1 cm for positions), so a feature that never moved in the
+    demos (the orientation in box_open) is not blown up to noise."""
     layer_norm: bool = True
     """LayerNorm after every hidden layer of the critics (RLPD's key ingredient against Q over-estimation)."""
     critic_group_size: int = 0
@@ -108,7 +122,7 @@ class RLPDConfig:
         _check_range("gamma", self.gamma, 0.0, 1.0, high_open=True)
         _check_range("tau", self.tau, 0.0, 1.0, low_open=True)
         _check_range("demo_fraction", self.demo_fraction, 0.0, 1.0)
-        for name in ("actor_lr", "critic_lr", "temperature_lr", "init_temperature"):
+        for name in ("actor_lr", "critic_lr", "temperature_lr", "init_temperature", "obs_norm_min_std"):
             _check_range(name, getattr(self, name), 0.0, math.inf, low_open=True, high_open=True)
         if self.target_entropy is not None:
             _check_range("target_entropy", self.target_entropy, -math.inf, math.inf, low_open=True, high_open=True)

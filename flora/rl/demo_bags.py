@@ -6,18 +6,49 @@ actions from the bag's driver and ``/flora/action`` topics at the same frame sta
 potentials from the artifact's program (:class:`flora.reward.EpisodePotential`) and the rewards
 from PBRS-MS (:meth:`flora.rl.demos.DemoEpisode.relabelled`) — the online learner's exact
 observation and reward, so demo and online transitions mean the same thing.
+
+:func:`read_demo_bags` returns the per-frame pieces (observations, actions, learned potentials,
+success, and the sim's ground-truth progress when the bag has it) so a benchmark can relabel the
+very same transitions with another reward (bench/rl_sim.py: sparse, privileged dense);
+:func:`demo_episodes` is the learned-reward relabelling the learner node uses.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from flora.artifact import RewardArtifact
+from flora.rl.actions import to_normalised
 from flora.rl.demos import DemoEpisode
 from flora.rl.observation import build_observation
+
+__all__ = ["DemoRecord", "demo_episodes", "read_demo_bags"]
+
+
+@dataclass(frozen=True)
+class DemoRecord:
+    """One demonstration bag, frame by frame, before any reward is attached."""
+
+    bag: Path
+    observations: np.ndarray
+    """(T, obs_dim): the learner's observation of every frame."""
+    actions: np.ndarray
+    """(T - 1, act_dim) in [-1, 1]: the command executed after each frame but the last."""
+    potentials: np.ndarray
+    """(T,): the artifact's φ(o_t, o_0) of every frame."""
+    successes: np.ndarray
+    """(T,) bool: the sparse success signal of every frame."""
+    oracle_progress: np.ndarray | None
+    """(T,) the sim's ground-truth progress in [0, 1] (ORACLE ONLY); None outside the sim."""
+
+    @property
+    def terminated(self) -> bool:
+        """Whether the demo ended in success (its last transition is terminal)."""
+        return bool(self.successes[-1])
 
 
 def _proprio_and_actions(path: Path) -> tuple[dict[int, np.ndarray], dict[int, float], dict[int, tuple]]:
@@ -40,11 +71,11 @@ def _proprio_and_actions(path: Path) -> tuple[dict[int, np.ndarray], dict[int, f
     return poses, widths, actions
 
 
-def demo_episodes(
+def read_demo_bags(
     bags: Sequence[str | Path], artifact: RewardArtifact, task_spec: str, roi_spec: str | None,
     roi_names: Sequence[str], translation_scale: float, rotation_scale: float, rotation: bool,
-) -> list[DemoEpisode]:
-    """One relabelled :class:`DemoEpisode` per usable bag (ValueError naming the bag otherwise)."""
+) -> list[DemoRecord]:
+    """One :class:`DemoRecord` per usable bag (a bag with no action is skipped; ValueError naming a broken one)."""
     from flora.flow.roi import RoiSpec
     from flora.learning.dataset import load_demo
     from flora.learning.task_spec import TaskSpec
@@ -70,15 +101,20 @@ def demo_episodes(
                 if stamp not in actions:
                     raise ValueError(f"{bag}: no action answering frame {t} (stamp {stamp})")
                 delta, gripper = actions[stamp]
-                scaled = [np.asarray(delta[:3]) / translation_scale]
-                if rotation:
-                    scaled.append(np.asarray(delta[3:6]) / rotation_scale)
-                scaled.append([2.0 * gripper - 1.0])
-                acts.append(np.clip(np.concatenate(scaled), -1.0, 1.0))
+                acts.append(to_normalised(delta, gripper, translation_scale, rotation_scale, rotation))
         if len(acts) == 0:
             continue
-        terminated = bool(demo.successes[-1])
-        out.append(DemoEpisode.relabelled(np.array(observations), np.array(acts), potentials,
-                                          artifact.shaping_config(), terminated,
-                                          env_rewards=demo.successes[1:].astype(float)))
+        out.append(DemoRecord(bag, np.array(observations), np.array(acts), np.array(potentials, float),
+                              np.asarray(demo.successes, bool), demo.oracle_progress))
     return out
+
+
+def demo_episodes(
+    bags: Sequence[str | Path], artifact: RewardArtifact, task_spec: str, roi_spec: str | None,
+    roi_names: Sequence[str], translation_scale: float, rotation_scale: float, rotation: bool,
+) -> list[DemoEpisode]:
+    """One :class:`DemoEpisode` per usable bag, relabelled with the artifact's PBRS-MS reward."""
+    records = read_demo_bags(bags, artifact, task_spec, roi_spec, roi_names, translation_scale, rotation_scale,
+                             rotation)
+    return [DemoEpisode.relabelled(r.observations, r.actions, r.potentials, artifact.shaping_config(), r.terminated,
+                                   env_rewards=r.successes[1:].astype(float)) for r in records]

@@ -25,7 +25,8 @@ class RLPDLearner:
 
     ``demo_buffer`` holds the demonstrations relabelled with the learned reward (see
     :func:`flora.rl.demos.demo_buffer`); it is sampled for ``config.demo_fraction`` of every
-    minibatch. Thread counts are applied on construction (explicitly; see ``RLPDConfig.num_threads``).
+    minibatch, and with ``config.obs_norm`` its observations fix the agent's observation standardisation.
+    Thread counts are applied on construction (explicitly; see ``RLPDConfig.num_threads``).
     """
 
     def __init__(
@@ -43,6 +44,10 @@ class RLPDLearner:
         self.agent = RLPDAgent(obs_dim, act_dim, self.config)
         self.online = ReplayBuffer(self.config.replay_capacity, obs_dim, act_dim)
         self.demo = demo_buffer
+        if self.config.obs_norm and demo_buffer is not None and len(demo_buffer) > 0:
+            demo_obs = demo_buffer.gather(np.arange(len(demo_buffer)))["obs"]
+            self.agent.set_observation_normalisation(
+                demo_obs.mean(axis=0), np.maximum(demo_obs.std(axis=0), self.config.obs_norm_min_std))
         self.rng = np.random.default_rng(self.config.seed + 3)
         self.env_steps = 0
         self.last_metrics: dict[str, float] = {}

@@ -131,6 +131,22 @@ class RLPDAgent:
         self.subset_generator.manual_seed(cfg.seed + 2)
         self.num_critic_updates = 0
         self.num_actor_updates = 0
+        # Observation standardisation (x − loc) / scale, identity until set (see RLPDConfig.obs_norm).
+        self.obs_loc = torch.zeros(self.obs_dim, device=self.device)
+        self.obs_scale = torch.ones(self.obs_dim, device=self.device)
+
+    def set_observation_normalisation(self, loc: np.ndarray, scale: np.ndarray) -> None:
+        """Fix the standardisation ``(obs − loc) / scale`` applied wherever an observation enters the networks."""
+        loc_t = torch.as_tensor(np.asarray(loc, np.float32), device=self.device).reshape(-1)
+        scale_t = torch.as_tensor(np.asarray(scale, np.float32), device=self.device).reshape(-1)
+        if loc_t.shape != (self.obs_dim,) or scale_t.shape != (self.obs_dim,):
+            raise ValueError(f"observation normalisation must have {self.obs_dim} values each")
+        if not (torch.isfinite(loc_t).all() and torch.isfinite(scale_t).all() and (scale_t > 0).all()):
+            raise ValueError("observation normalisation must be finite with a positive scale")
+        self.obs_loc, self.obs_scale = loc_t, scale_t
+
+    def _normalise(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.obs_loc) / self.obs_scale
 
     @property
     def temperature(self) -> float:
@@ -144,7 +160,8 @@ class RLPDAgent:
         x = torch.as_tensor(np.asarray(obs, np.float32), device=self.device)
         if x.shape[-1] != self.obs_dim or x.dim() not in (1, 2):
             raise ValueError(f"act: obs must be ({self.obs_dim},) or (N, {self.obs_dim}), got {tuple(x.shape)}")
-        action, _ = self.actor(x.reshape(-1, self.obs_dim), deterministic=deterministic, generator=self.generator)
+        action, _ = self.actor(self._normalise(x.reshape(-1, self.obs_dim)), deterministic=deterministic,
+                               generator=self.generator)
         out = action.cpu().numpy()
         return out[0] if x.dim() == 1 else out
 
@@ -268,6 +285,7 @@ class RLPDAgent:
                     f"(utd_ratio {self.config.utd_ratio} × batch_size {self.config.batch_size} rows)"
                 )
             out[key] = value.to(device=self.device, dtype=torch.float32)
+        out["obs"], out["next_obs"] = self._normalise(out["obs"]), self._normalise(out["next_obs"])
         return out
 
     # ------------------------------------------------------------------ state
@@ -288,6 +306,8 @@ class RLPDAgent:
             "subset_generator": self.subset_generator.get_state(),
             "num_critic_updates": self.num_critic_updates,
             "num_actor_updates": self.num_actor_updates,
+            "obs_loc": self.obs_loc.detach().cpu().clone(),
+            "obs_scale": self.obs_scale.detach().cpu().clone(),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -309,3 +329,5 @@ class RLPDAgent:
         self.subset_generator.set_state(state["subset_generator"].cpu())
         self.num_critic_updates = int(state["num_critic_updates"])
         self.num_actor_updates = int(state["num_actor_updates"])
+        if "obs_loc" in state:  # states saved before standardisation existed keep the identity
+            self.set_observation_normalisation(state["obs_loc"].numpy(), state["obs_scale"].numpy())

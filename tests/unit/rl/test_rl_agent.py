@@ -129,7 +129,7 @@ def test_temperature_moves_towards_the_entropy_target() -> None:
         agent = RLPDAgent(3, 2, small_config(target_entropy=target, temperature_lr=1e-2))
         for _ in range(5):
             agent.update_actor_and_temperature(torch.randn(16, 3))
-        assert (agent.temperature > 1.0) == grows
+        assert (agent.temperature > agent.config.init_temperature) == grows
 
 
 def test_act_shapes_range_and_default_target_entropy() -> None:

@@ -1,0 +1,110 @@
+"""bench/rl_sim.py's loop: the three rewards relabel the same demo transitions, and a tiny run trains and evaluates.
+
+Real parts throughout (MuJoCo sim, Flow-Generator, a real artifact, RLPD); only sizes are tiny.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flora.artifact import RewardArtifact
+from flora.cli import main as flora_main
+from flora.flow.roi import RoiSpec
+from flora.potential import ParameterSpec, PotentialProgram
+from flora.rl.config import RLPDConfig
+from flora.rl.demo_bags import demo_episodes, read_demo_bags
+from flora.shaping import shape_trajectory
+
+pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parents[3]
+REACH = """
+def potential(o_t, o_0, theta):
+    d = distance(o_t, "gripper", "handle")
+    return progress(d, distance(o_0, "gripper", "handle"), theta["goal"]), 0
+"""
+
+
+def load_bench():
+    spec = importlib.util.spec_from_file_location("rl_sim_bench", ROOT / "bench" / "rl_sim.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve their module by name
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    tmp = tmp_path_factory.mktemp("rl_sim")
+    roi = tmp / "box_open.roi.yaml"
+    assert flora_main(["roi", "from-sim", "--task", "box_open", "--out", str(roi)]) == 0
+    demos = tmp / "demos"
+    assert flora_main(["sim", "record", "--task", "box_open", "--episodes", "1", "--out", str(demos)]) == 0
+    program = PotentialProgram("reach_handle", REACH, (ParameterSpec("goal", 0.0, 0.1, 0.02),))
+    bags = sorted(demos.glob("*.mcap"))
+    artifact = RewardArtifact(program=program, theta={"goal": 0.02}, gamma=0.99, num_milestones=3, phi_max=1.0,
+                              bonuses=0.1, roi_spec={"names": ["gripper", "handle", "box"]},
+                              provenance={"bags": [str(b) for b in bags]})
+    artifact.save(tmp / "reward.yaml")
+    records = read_demo_bags(bags, artifact, "box_open", str(roi), ["gripper", "handle", "box"], 0.02, 0.25, False)
+    return {"tmp": tmp, "roi": roi, "artifact": artifact, "bags": bags, "records": records, "bench": load_bench()}
+
+
+def test_the_three_rewards_relabel_the_same_transitions(setup: dict) -> None:
+    bench, artifact, (record,) = setup["bench"], setup["artifact"], setup["records"]
+    assert record.terminated  # the scripted demo succeeds: its last transition ends the task
+    shaping = artifact.shaping_config()
+    episodes = {kind: bench.relabel(record, kind, shaping) for kind in bench.REWARDS}
+    for episode in episodes.values():
+        np.testing.assert_array_equal(episode.observations, record.observations)
+        np.testing.assert_allclose(episode.actions, record.actions, rtol=1e-6)  # stored as float32
+        assert episode.terminated
+    # flora: exactly what the learner node's demo buffer holds
+    (node_episode,) = demo_episodes(setup["bags"], artifact, "box_open", str(setup["roi"]),
+                                    ["gripper", "handle", "box"], 0.02, 0.25, False)
+    np.testing.assert_allclose(episodes["flora"].rewards, node_episode.rewards, rtol=1e-6)
+    # sparse: 1 on the success step only
+    sparse = episodes["sparse"].rewards
+    assert sparse[-1] == 1.0 and np.all(sparse[:-1] == 0.0)
+    # dense: the same PBRS-MS over the ground-truth progress
+    expected = shape_trajectory(shaping, record.oracle_progress * shaping.phi_max, record.successes[1:].astype(float),
+                                terminal_last=True)["reward"]
+    np.testing.assert_allclose(episodes["dense"].rewards, expected, rtol=1e-6)
+    assert not np.allclose(episodes["dense"].rewards, sparse)
+
+
+@pytest.mark.parametrize("kind", ["flora", "dense"])
+def test_a_tiny_run_trains_and_evaluates(setup: dict, kind: str) -> None:
+    bench = setup["bench"]
+    args = argparse.Namespace(task="box_open", variant="default", env_steps=40, eval_every=20, eval_episodes=2,
+                              curve_episodes=1, seed=0, image_size=224, max_episode_steps=15, quiet=True)
+    config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, batch_size=16, learning_starts=8, seed=0)
+    result = bench.train(kind, setup["records"], setup["artifact"], RoiSpec.load(setup["roi"]), args, config)
+    assert result.final["env_steps"] == 40 and result.final["episodes"] + len(result.final["skipped_seeds"]) == 2
+    assert result.critic_updates == 2 * (40 - 8 + 1) and result.actor_updates == 40 - 8 + 1  # UTD 2 from step 8
+    assert [p["env_steps"] for p in result.curve][-1] == 40 and len(result.curve) >= 2  # intermediate + final
+    assert result.curve[0]["episodes"] + len(result.curve[0]["skipped_seeds"]) == 1
+    assert sum(e["steps"] for e in result.episodes) <= 40 and all(e["steps"] <= 15 for e in result.episodes)
+    assert all(np.isfinite(v) for v in result.last_metrics.values()) and result.timings_s["update"] > 0
+
+
+def test_the_command_line_writes_the_table_json_and_plot(setup: dict, capsys: pytest.CaptureFixture) -> None:
+    import json
+
+    tmp = setup["tmp"]  # the RoI spec is already there under the name the bench caches it by
+    out = tmp / "result.json"
+    assert setup["bench"].main(["--task", "box_open", "--env-steps", "12", "--rewards", "sparse", "--eval-every", "6",
+                                "--eval-episodes", "1", "--max-episode-steps", "6", "--artifact",
+                                str(tmp / "reward.yaml"), "--cache", str(tmp), "--out", str(out), "--quiet"]) == 0
+    data = json.loads(out.read_text())
+    assert not data["partial"] and data["utd_ratio"] == RLPDConfig().utd_ratio and data["env_steps"] == 12
+    run = data["results"]["sparse"]
+    assert run["final"]["env_steps"] == 12 and [p["env_steps"] for p in run["curve"]] == [6, 12]
+    assert out.with_suffix(".png").is_file() and "sparse" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        setup["bench"].parse_args(["--rewards", "flora,shaped"])
