@@ -212,8 +212,8 @@ class BagReader:
     def metadata(self) -> dict[str, dict[str, str]]:
         return {r.name: dict(r.metadata) for r in self._records() if isinstance(r, Metadata)}
 
-    def serialized(self, topics: Iterable[str] | None = None) -> Iterator[SerializedBagMessage]:
-        """Messages as stored (CDR bytes, not decoded) in file order: what a player re-publishes."""
+    def _channel_records(self, topics: Iterable[str] | None) -> Iterator[tuple[Channel, Schema, Message]]:
+        """(channel, schema, message record) of every message on ``topics`` (all when None), in file order."""
         wanted = None if topics is None else set(topics)
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
@@ -231,46 +231,35 @@ class BagReader:
                 schema = schemas.get(channel.schema_id)
                 if schema is None:
                     raise BagError(f"{self.path}: channel {channel.topic} has no schema")
-                if channel.message_encoding != "cdr":
-                    raise BagError(f"{self.path}: {channel.topic} is {channel.message_encoding}, not cdr")
-                yield SerializedBagMessage(channel.topic, schema.name, record.log_time, bytes(record.data))
+                yield channel, schema, record
+
+    def serialized(self, topics: Iterable[str] | None = None) -> Iterator[SerializedBagMessage]:
+        """Messages as stored (CDR bytes, not decoded) in file order: what a player re-publishes."""
+        for channel, schema, record in self._channel_records(topics):
+            if channel.message_encoding != "cdr":
+                raise BagError(f"{self.path}: {channel.topic} is {channel.message_encoding}, not cdr")
+            yield SerializedBagMessage(channel.topic, schema.name, record.log_time, bytes(record.data))
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """Decoded messages in file order (the order they were written)."""
-        wanted = None if topics is None else set(topics)
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        for record in self._records():
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-            elif isinstance(record, Message):
-                channel = channels.get(record.channel_id)
-                if channel is None:
-                    raise BagError(f"{self.path}: message on unknown channel {record.channel_id}")
-                if wanted is not None and channel.topic not in wanted:
-                    continue
-                schema = schemas.get(channel.schema_id)
-                if schema is None:
-                    raise BagError(f"{self.path}: channel {channel.topic} has no schema")
-                decoder = self._decoders.get(schema.id)
+        for channel, schema, record in self._channel_records(topics):
+            decoder = self._decoders.get(schema.id)
+            if decoder is None:
+                decoder = self._decoder.decoder_for(channel.message_encoding, schema)
                 if decoder is None:
-                    decoder = self._decoder.decoder_for(channel.message_encoding, schema)
-                    if decoder is None:
-                        raise BagError(f"{self.path}: cannot decode {channel.message_encoding} on {channel.topic}")
-                    self._decoders[schema.id] = decoder
-                try:
-                    msg = decoder(record.data)
-                except Exception as exc:  # corrupt payload: name the file, topic and time
-                    raise BagError(
-                        f"{self.path}: cannot decode {schema.name} on {channel.topic} at {record.log_time}: {exc}"
-                    ) from exc
-                header = getattr(msg, "header", None)
-                stamp = (
-                    int(header.stamp.sec) * NS_PER_S + int(header.stamp.nanosec)
-                    if header is not None and hasattr(header, "stamp")
-                    else record.log_time
-                )
-                yield BagMessage(channel.topic, schema.name, record.log_time, stamp, msg)
+                    raise BagError(f"{self.path}: cannot decode {channel.message_encoding} on {channel.topic}")
+                self._decoders[schema.id] = decoder
+            try:
+                msg = decoder(record.data)
+            except Exception as exc:  # corrupt payload: name the file, topic and time
+                raise BagError(
+                    f"{self.path}: cannot decode {schema.name} on {channel.topic} at {record.log_time}: {exc}"
+                ) from exc
+            header = getattr(msg, "header", None)
+            stamp = (
+                int(header.stamp.sec) * NS_PER_S + int(header.stamp.nanosec)
+                if header is not None and hasattr(header, "stamp")
+                else record.log_time
+            )
+            yield BagMessage(channel.topic, schema.name, record.log_time, stamp, msg)
 
