@@ -29,3 +29,6 @@ class LearnConfig:
     bonus: float = _opt("milestone bonus R̂_k (each of the K milestones)", default=0.1)
     min_demos: int = _opt("fewest usable demonstrations to learn from", default=3)
     train_fraction: float = _opt("share of demonstrations in the training split", default=0.6)
+    reach_check_weight: float = _opt("weight of the reach check (a gripper ending 20 cm beside the first "
+                                     "stage's target must not complete it) in the search; 0: reported only",
+                                     default=0.0)

@@ -20,6 +20,18 @@ another start only the second kind still works. The altered copies (what another
 another start configuration do to what a program measures) let the outer loop prefer the
 invariant structure; θ is still tuned on D_train alone.
 
+Reach check (measured always; in the selection only with ``reach_check_weight`` > 0): a first
+stage that a gripper completes by moving *beside* its target is gameable — an RL policy finds that
+motion (measured: a reach stage scored on the gripper's height alone trained RLPD to descend
+anywhere, 0/20 successes at 12k steps in ``bench/rl_sim.py``). Each demo's first-stage frames are
+replayed with the gripper RoI's points pushed sideways, gradually, until they end
+``reach_check_offset`` metres to the side (along the canonical x and y axes); ``reach_gain`` is the
+share of the real reach's potential gain that this fake reach still earns (worst axis, mean over
+demos, in [0, 1]; reported in the artifact's scores), and ``reach_check_weight × reach_gain`` is
+subtracted from the selection value (and, scaled to the training split, from the inner loop's
+objective, so BO does not loosen a goal until any approach completes the reach). Needs the
+gripper's RoI (``reach_check_roi``; off otherwise).
+
 Per-stage scores given to the proposer (over D_demo):
 
 * ``stage_acc/k`` — fraction of frames labelled k whose predicted stage is k;
@@ -106,6 +118,15 @@ class SearchConfig:
     invariance_late_start: float = 0.3
     """Fraction of the first stage's frames cut from the start of each demo for the invariance check
     (0: no such check). With no scales and no late start the selection value is the paper's v_k."""
+    reach_check_offset: float = 0.20
+    """Metres the gripper ends beside its first-stage target in the reach check (module docstring)."""
+    reach_check_roi: str = "gripper"
+    """The RoI the reach check pushes sideways: the robot's gripper (the check is off when no RoI has this name)."""
+    reach_check_weight: float = 0.0
+    """Weight of the reach check's gain in the selection value and the inner loop (0: measured and reported
+    only). Off by default until RL confirms it: on box_open, weight 0.5 chose a sound reach (min distance
+    gripper–handle, gain 0.03 vs 1.0) with better reward rank / difference on fresh trajectories but lower
+    process alignment (bench/reward_quality.py); the Meta-World figures were measured without it."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "candidates", "top_m", "bo_budget", "bo_initial_points"):
@@ -133,6 +154,8 @@ class CandidateRecord:
     error: str = ""
     invariance: float | None = None
     """J per trajectory on D_demo with the scene scaled (``SearchConfig.invariance_scales``), mean."""
+    reach_gain: float | None = None
+    """Share of the first stage's potential gain a gripper reaching beside the target still earns (reach check)."""
     curves: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     """(potentials, stages) per demo of D_demo (train first, then val) at θ*."""
 
@@ -143,6 +166,8 @@ class CandidateRecord:
                  "J_demo": self.demo.mean, "selection": self.value, **self.stages}
         if self.invariance is not None:
             terms["J_scaled"] = self.invariance
+        if self.reach_gain is not None:
+            terms["reach_gain_beside_target"] = self.reach_gain
         return ScoredCandidate(program=self.program, theta=dict(self.theta), train_score=self.train.mean,
                                val_score=self.val.mean, terms=terms, curve_summary=self.curve_summary(),
                                iteration=self.iteration)
@@ -232,6 +257,61 @@ def late_start_demos(demos: Sequence[LabelledDemo], fraction: float) -> list[Lab
     return out
 
 
+def _first_stage_frames(d: LabelledDemo) -> int:
+    return int(np.count_nonzero(np.cumsum(d.labels != d.labels[0]) == 0))
+
+
+def sideways_reach_flows(d: LabelledDemo, gripper: str, offset: np.ndarray) -> list[MotionFlow] | None:
+    """The demo's first-stage flows with the gripper's points pushed sideways, linearly, to ``offset`` at its end.
+
+    None when the first stage is shorter than 2 frames or the demo has no such RoI.
+    """
+    first = min(_first_stage_frames(d), d.demo.length)
+    if first < 2 or gripper not in d.demo.flows[0].names:
+        return None
+    out = []
+    for t, f in enumerate(d.demo.flows[:first]):
+        points = np.array(f.points, dtype=float, copy=True)
+        i = f.names.index(gripper)
+        start = int(np.sum(f.counts[:i]))
+        points[start:start + int(f.counts[i])] += offset * (t / (first - 1))
+        out.append(MotionFlow(f.names, f.counts, points, f.visible, f.canonical_frame_id))
+    return out
+
+
+def reach_gain(compiled: CompiledPotential, theta: dict[str, float], demos: Sequence[LabelledDemo],
+               offset: float, gripper: str = "gripper") -> float | None:
+    """Share of each demo's first-stage potential gain that a gripper ending ``offset`` m beside it keeps.
+
+    Per demo: (φ_fake(end) − φ(0)) / (φ(end) − φ(0)) over the first stage's frames, clipped to [0, 1],
+    the worse of the canonical x and y directions (1 when the real reach gains nothing: such a stage
+    cannot tell reaching apart either); mean over demos. None when no demo has a first stage of 2+
+    frames or none has the gripper's RoI.
+    """
+    gains = []
+    for d in demos:
+        first = min(_first_stage_frames(d), d.demo.length)
+        if first < 2 or gripper not in d.demo.flows[0].names:
+            continue
+        real, _ = compiled.evaluate_trajectory(d.demo.flows[:first], theta)
+        if real[-1] - real[0] <= 1e-6:
+            gains.append(1.0)  # a first stage that earns nothing on the real reach does not tell reaching apart
+            continue
+        worst = 0.0
+        for axis in range(2):
+            flows = sideways_reach_flows(d, gripper, offset * np.eye(3)[axis])
+            if flows is None:
+                break
+            try:
+                fake, _ = compiled.evaluate_trajectory(flows, theta)
+            except ProgramError:  # a program that fails off the demos' path is judged on the demos alone
+                break
+            worst = max(worst, float(np.clip((fake[-1] - fake[0]) / (real[-1] - real[0]), 0.0, 1.0)))
+        else:
+            gains.append(worst)
+    return float(np.mean(gains)) if gains else None
+
+
 def evaluate(compiled: CompiledPotential, theta: dict[str, float], demos: Sequence[LabelledDemo], gamma: float,
              weights: SurrogateWeights) -> tuple[SurrogateScore, list[tuple[np.ndarray, np.ndarray]]]:
     """J of a compiled program at θ over ``demos``, with each demo's (potentials, stages)."""
@@ -257,7 +337,11 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
 
     def objective(x: np.ndarray) -> float:
         theta = dict(zip(names, (float(v) for v in x), strict=True))
-        return evaluate(compiled, theta, train, config.gamma, config.weights)[0].total
+        total = evaluate(compiled, theta, train, config.gamma, config.weights)[0].total
+        if config.reach_check_weight > 0:  # θ too: a goal so loose that any approach completes the reach
+            gain = reach_gain(compiled, theta, train, config.reach_check_offset, config.reach_check_roi)
+            total -= config.reach_check_weight * len(train) * (gain or 0.0)
+        return total
 
     bo = maximize_ucb(objective, low, high, x0, BOConfig(budget=config.bo_budget,
                                                          initial_points=config.bo_initial_points,
@@ -288,6 +372,10 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
             record.invariance = float(np.mean([evaluate(compiled, record.theta, v, config.gamma, config.weights)[0].mean
                                                for v in variants]))
             record.value = 0.5 * (record.demo.mean + record.invariance)
+        record.reach_gain = reach_gain(compiled, record.theta, all_demos, config.reach_check_offset,
+                                       config.reach_check_roi)
+        if record.reach_gain is not None and config.reach_check_weight > 0:
+            record.value -= config.reach_check_weight * record.reach_gain
     except (ProgramError, ValueError) as exc:
         record.error = f"fails at θ*: {exc}"
         record.value = -math.inf

@@ -44,7 +44,7 @@ def test_doctor_passes_on_the_sim_and_names_what_a_bad_config_gets_wrong(tmp_pat
         # Expected rates at half the sim's 10 Hz: a loaded test machine must not turn OK into WARN.
         good = write_config(tmp_path, "good", reward={"artifact": str(reward)}, camera={"rate_hz": 5.0},
                             driver={"current_pose_rate_hz": 5.0, "joint_states_rate_hz": 5.0})
-        code, out = doctor(good, ros_env)
+        code, out = doctor(good, ros_env, timeout_s=10.0)  # a new process's discovery is slow on a loaded machine
         assert code == 0, out
         for topic in ("/camera/camera/color/image_raw", "/camera/camera/aligned_depth_to_color/image_raw",
                       "/camera/camera/color/camera_info", "/franka_robot_state_broadcaster/current_pose",

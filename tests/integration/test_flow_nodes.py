@@ -45,8 +45,12 @@ def test_one_flow_per_frame_with_the_camera_stamps(tmp_path: Path, ros_env: dict
         # a warm-up episode whose frame reaches /flora/rgbd shows the path is live before the measured one.
         rgbd = participant.record(RgbdFrame, "/flora/rgbd")
         participant.spin_until(lambda: participant.node.count_publishers("/flora/rgbd") >= 1, 60, "camera output")
-        participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=2))
-        participant.spin_until(lambda: len(rgbd) >= 1, 60, "a warm-up frame through the camera")
+        for _ in range(30):  # a frame published before our subscription matched is lost: reset until one arrives
+            participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=2))
+            participant.spin_for(2.0)
+            if rgbd:
+                break
+        assert rgbd, "no warm-up frame came through the camera"
         participant.spin_for(0.5)
         reply = participant.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=3))
         start = reply.first_frame_stamp.sec * 1_000_000_000 + reply.first_frame_stamp.nanosec

@@ -15,6 +15,7 @@ from flora.learning.search import (
     _inner_loop,
     evaluate,
     late_start_demos,
+    reach_gain,
     run_search,
     scaled_demos,
     stage_diagnostics,
@@ -125,3 +126,19 @@ def test_invariance_copies_scale_the_scene_and_start_late(splits) -> None:
         assert cut.demo.length == d.demo.length - first // 2
         assert cut.demo.flows[0] is d.demo.flows[first // 2]
         np.testing.assert_array_equal(cut.labels, d.labels[first // 2:])
+
+
+def test_the_reach_check_catches_a_reach_that_only_measures_height(splits) -> None:
+    train, val = splits
+    demos = [*train, *val]
+    height_only = PotentialProgram("height_only", (
+        "def potential(o_t, o_0, theta):\n"
+        "    z, z0 = axis_offset(o_t, 'hand', 'block', 'z'), axis_offset(o_0, 'hand', 'block', 'z')\n"
+        "    return progress(z, z0, 0.02), 0\n"))
+    distance = PotentialProgram("distance", (
+        "def potential(o_t, o_0, theta):\n"
+        "    return progress(distance(o_t, 'hand', 'block'), distance(o_0, 'hand', 'block'), 0.02), 0\n"))
+    gains = {p.name: reach_gain(compile_program(p), {}, demos, 0.10, "hand") for p in (height_only, distance)}
+    assert gains["height_only"] > 0.95  # descending beside the block earns the whole reach
+    assert gains["distance"] < 0.75  # ending 10 cm beside a block it came 27 cm to: ~2/3 of the gain
+    assert reach_gain(compile_program(distance), {}, demos, 0.10, "gripper") is None  # no such RoI: no check
