@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 ACTIONS = ("success", "ready", "estop", "release", "clear", "home", "status")
 
@@ -25,6 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Loopback unless the shell says otherwise, like every node `flora launch` starts (NOTES.md).
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from flora.robot.topics import FloraTopics
     from flora_nodes import operator
 
