@@ -235,6 +235,11 @@ def scaled_demos(demos: Sequence[LabelledDemo], factor: float) -> list[LabelledD
     return out
 
 
+def _first_stage_frames(d: LabelledDemo) -> int:
+    """Frames of the demo's first run of labels (its first stage)."""
+    return int(np.count_nonzero(np.cumsum(d.labels != d.labels[0]) == 0))
+
+
 def late_start_demos(demos: Sequence[LabelledDemo], fraction: float) -> list[LabelledDemo]:
     """The demos starting ``fraction`` of the way into their first labelled stage (same labels after).
 
@@ -244,8 +249,7 @@ def late_start_demos(demos: Sequence[LabelledDemo], fraction: float) -> list[Lab
     """
     out = []
     for d in demos:
-        first = int(np.count_nonzero(np.cumsum(d.labels != d.labels[0]) == 0))  # frames of the first run
-        cut = min(int(fraction * first), d.demo.length - 2)
+        cut = min(int(fraction * _first_stage_frames(d)), d.demo.length - 2)
         if cut <= 0:
             out.append(d)
             continue
@@ -255,10 +259,6 @@ def late_start_demos(demos: Sequence[LabelledDemo], fraction: float) -> list[Lab
             oracle_stages=None if demo.oracle_stages is None else demo.oracle_stages[cut:],
             oracle_progress=None if demo.oracle_progress is None else demo.oracle_progress[cut:]), d.labels[cut:]))
     return out
-
-
-def _first_stage_frames(d: LabelledDemo) -> int:
-    return int(np.count_nonzero(np.cumsum(d.labels != d.labels[0]) == 0))
 
 
 def sideways_reach_flows(d: LabelledDemo, gripper: str, offset: np.ndarray) -> list[MotionFlow] | None:
