@@ -18,19 +18,33 @@ Definitions (``K`` milestones, discount ``γ``, potential ceiling ``φ_max``, bo
   ``Φ̃(s, m) = φ(s) + Ψ(m)``. That is what makes the optimal policy of the shaped augmented MDP
   optimal in the original MDP (the paper's theorem; Ng, Harada & Russell 1999).
 
-Terminal convention (the one implemented)
------------------------------------------
-A step with ``terminal=True`` enters an absorbing state whose full potential is defined as 0:
-``Φ̃(s_terminal, m) = 0``. So on that step ``local = −φ(s_t)`` and ``global_ = −Ψ(m_t)``;
-``phi_next`` only updates the reported milestone ``m_{t+1}`` and ``potential``. Any other choice
-makes the discounted shaped return depend on where the episode ended, and policy invariance fails
-in the episodic case (Ng et al. 1999; Grzes 2017, "Reward shaping in episodic reinforcement
-learning"). With it, the shaped return of a terminated episode telescopes to
-``Σ_t γ^t R_t − φ(s_0) − Ψ(m_0)``: the shaping shifts every return from ``s_0`` by the same constant.
+Terminal conventions
+--------------------
+A step with ``terminal=True`` enters an absorbing state; its full potential ``Φ̃_T`` is fixed by
+``PBRSMSConfig.terminal_potential``, the same for every terminal state and milestone:
 
-A time-limit *truncation* is not terminal: call ``step(..., terminal=False)`` so the shaped reward
-keeps ``γΦ̃(s_{t+1}, m_{t+1})`` — the learner bootstraps from ``s_{t+1}`` there, and the shaping
-must match that bootstrap (the same split as termination vs truncation in the learner).
+- ``"goal"`` (the default, and what every FLORA node uses): the terminal state is the task's success,
+  the top of the potential: ``Φ̃_T = φ_max + Ψ(K)``. On that step ``local = γφ_max − φ(s_t)`` and
+  ``global_ = γΨ(K) − Ψ(m_t)``, both >= 0 for a potential inside its range. The shaped return of a
+  terminated episode telescopes to ``Σ_t γ^t R_t + γ^T Φ̃_T − Φ̃(s_0)``. When success is the only
+  termination and the only environment reward is ``R = 1`` on the success step (our tasks), that is
+  the original return with the success reward scaled by ``1 + γΦ̃_T`` minus a constant, so
+  ``Q̃*(s, m, a) = (1 + γΦ̃_T)·Q*(s, a) − Φ̃(s, m)`` and the optimal policy is unchanged
+  (``tests/unit/test_invariance.py`` checks it on random goal MDPs).
+- ``"zero"``: ``Φ̃_T = 0`` (Ng, Harada & Russell 1999; Grzes 2017), invariant in *any* episodic MDP
+  (terminal rewards of any sign, several kinds of termination): on that step ``local = −φ(s_t)``
+  and ``global_ = −Ψ(m_t)``, and the shaped return is ``Σ_t γ^t R_t − φ(s_0) − Ψ(m_0)``.
+
+Why "goal" by default, measured: with "zero" the success step pays ``1 − Φ̃(s_t)``, negative once the
+potential and milestones are near their top, while staying just short of success costs only
+``(1 − γ)Φ̃`` per step. Before the critic has propagated that small cost over ~1/(1 − γ) steps it
+values success below hovering beside it; RLPD with the privileged dense potential then learned
+slower than with the sparse reward alone, and a learned potential drifted away from success.
+
+In both, ``phi_next`` only updates the reported milestone ``m_{t+1}`` and ``potential`` on a
+terminal step. A time-limit *truncation* is not terminal: call ``step(..., terminal=False)`` so the
+shaped reward keeps ``γΦ̃(s_{t+1}, m_{t+1})`` — the learner bootstraps from ``s_{t+1}`` there, and the
+shaping must match that bootstrap (the same split as termination vs truncation in the learner).
 
 One step loop
 -------------
@@ -49,7 +63,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PBRSMS", "PBRSMSConfig", "ShapedStep", "shape_trajectory"]
+__all__ = ["PBRSMS", "TERMINAL_POTENTIALS", "PBRSMSConfig", "ShapedStep", "shape_trajectory"]
+
+TERMINAL_POTENTIALS = ("goal", "zero")
+"""The values of :attr:`PBRSMSConfig.terminal_potential`."""
 
 
 def _check_finite(name: str, value: float) -> float:
@@ -103,6 +120,9 @@ class PBRSMSConfig:
     """Potential ceiling φ_max > 0, the top of the range [0, φ_max] that the milestones partition."""
     bonuses: float | Sequence[float]
     """Milestone bonuses R̂_1..R̂_K > 0: one number for all K, or K numbers. Stored as a tuple of K floats."""
+    terminal_potential: str = "goal"
+    """Full potential of the absorbing state a terminal step enters: ``"goal"`` = φ_max + Ψ(K) (success is
+    the only termination), ``"zero"`` = 0 (any episodic MDP). See the module docstring."""
 
     def __post_init__(self) -> None:
         gamma = _check_finite("gamma", self.gamma)
@@ -118,6 +138,10 @@ class PBRSMSConfig:
         object.__setattr__(self, "num_milestones", int(k))
         object.__setattr__(self, "phi_max", phi_max)
         object.__setattr__(self, "bonuses", _normalise_bonuses(self.bonuses, int(k)))
+        if self.terminal_potential not in TERMINAL_POTENTIALS:
+            raise ValueError(
+                f"terminal_potential must be one of {TERMINAL_POTENTIALS}, got {self.terminal_potential!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -147,8 +171,15 @@ class PBRSMS:
     per transition. After a terminal step the episode is over: ``step`` raises until ``reset``.
     """
 
-    def __init__(self, gamma: float, num_milestones: int, phi_max: float, bonuses: float | Sequence[float]) -> None:
-        self.config = PBRSMSConfig(gamma, num_milestones, phi_max, bonuses)
+    def __init__(
+        self,
+        gamma: float,
+        num_milestones: int,
+        phi_max: float,
+        bonuses: float | Sequence[float],
+        terminal_potential: str = "goal",
+    ) -> None:
+        self.config = PBRSMSConfig(gamma, num_milestones, phi_max, bonuses, terminal_potential)
         cfg = self.config
         # (k / K) * φ_max, spelled exactly as in the definition so level() matches it bit for bit;
         # the list is non-decreasing, so bisect gives max{k : φ >= κ_k φ_max}.
@@ -165,7 +196,7 @@ class PBRSMS:
     @classmethod
     def from_config(cls, config: PBRSMSConfig) -> PBRSMS:
         """Build a shaper from a validated :class:`PBRSMSConfig`."""
-        return cls(config.gamma, config.num_milestones, config.phi_max, config.bonuses)
+        return cls(config.gamma, config.num_milestones, config.phi_max, config.bonuses, config.terminal_potential)
 
     # -- read-only views ---------------------------------------------------------------------------
     @property
@@ -187,6 +218,13 @@ class PBRSMS:
     def bonuses(self) -> tuple[float, ...]:
         """Milestone bonuses (R̂_1, ..., R̂_K)."""
         return self._bonuses
+
+    @property
+    def terminal_full_potential(self) -> float:
+        """Φ̃ of the absorbing terminal state: φ_max + Ψ(K) under "goal", 0 under "zero"."""
+        if self.config.terminal_potential == "zero":
+            return 0.0
+        return self.config.phi_max + self._psi[-1]
 
     @property
     def thresholds(self) -> tuple[float, ...]:
@@ -220,7 +258,7 @@ class PBRSMS:
         return self._psi[int(m)]
 
     def full_potential(self, phi: float, m: int) -> float:
-        """Φ̃(s, m) = φ(s) + Ψ(m) of a non-terminal augmented state (terminal states have Φ̃ = 0)."""
+        """Φ̃(s, m) = φ(s) + Ψ(m) of a non-terminal augmented state (terminal: :attr:`terminal_full_potential`)."""
         return _check_finite("phi", phi) + self.psi(m)
 
     # -- the episode loop --------------------------------------------------------------------------
@@ -233,8 +271,8 @@ class PBRSMS:
     def step(self, phi_next: float, env_reward: float = 0.0, terminal: bool = False) -> ShapedStep:
         """Shape one transition into ``s_{t+1}`` with potential ``phi_next`` and environment reward R_t.
 
-        ``terminal=True`` means ``s_{t+1}`` is absorbing (Φ̃ = 0 there, see the module docstring); a
-        time-limit truncation must pass ``terminal=False``.
+        ``terminal=True`` means ``s_{t+1}`` is absorbing (Φ̃ = :attr:`terminal_full_potential` there, see
+        the module docstring); a time-limit truncation must pass ``terminal=False``.
         """
         if self._phi is None:
             raise RuntimeError("PBRSMS.step called before reset(phi0)")
@@ -245,10 +283,14 @@ class PBRSMS:
         gamma = self.config.gamma
         m_t = self._milestone
         m_next = max(m_t, bisect.bisect_right(self._thresholds, phi_next))
-        if terminal:
+        if terminal and self.config.terminal_potential == "zero":
             # Φ̃(absorbing) = 0: γ·0 − Φ̃(s_t, m_t), split into its φ and Ψ parts.
             local = -self._phi
             global_ = -self._psi[m_t]
+        elif terminal:
+            # Φ̃(absorbing) = φ_max + Ψ(K), split the same way.
+            local = gamma * self.config.phi_max - self._phi
+            global_ = gamma * self._psi[-1] - self._psi[m_t]
         else:
             local = gamma * phi_next - self._phi
             global_ = gamma * self._psi[m_next] - self._psi[m_t]

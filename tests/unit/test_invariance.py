@@ -3,14 +3,19 @@
 For each seed: a random episodic MDP M (stochastic transitions, continuous rewards, absorbing
 terminal states), a random potential φ and milestone bonuses. The shaped augmented MDP M̃' over
 (s, m) is built exactly as in the paper — m' = max(m, level(φ(s'))) deterministically, reward
-R + γΦ̃(s', m') − Φ̃(s, m) with Φ̃ = φ + Ψ and Φ̃(terminal) = 0 — with its shaping taken from the
-real ``PBRSMS``. Both are solved by value iteration; every augmented state's greedy shaped action
-must be optimal in M. A second test runs the same check on shapings that are not potential-based
-and must find MDPs where it fails, so the check has the power to fail.
+R + γΦ̃(s', m') − Φ̃(s, m) with Φ̃ = φ + Ψ — with its shaping taken from the real ``PBRSMS``. Both are
+solved by value iteration; every augmented state's greedy shaped action must be optimal in M.
+
+Two terminal conventions (``flora.shaping``): ``"zero"`` (Φ̃(terminal) = 0) on MDPs with rewards
+everywhere, and ``"goal"`` (Φ̃(terminal) = φ_max + Ψ(K)) on goal MDPs — reward 1 on entering a
+terminal (success) state and 0 elsewhere, as in our tasks. A second test runs the same check on
+shapings outside the theorem (including "goal" on MDPs that are not goal MDPs) and must find MDPs
+where it fails, so the check has the power to fail.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +39,11 @@ class Problem:
     shaper: PBRSMS
 
 
-def random_problem(seed: int) -> Problem:
+def random_problem(seed: int, goal: bool = False, terminal_potential: str | None = None) -> Problem:
+    """``goal``: rewards are 1 on entering a terminal state, 0 elsewhere (else N(0, 1) everywhere).
+
+    The shaper's terminal convention is ``"goal"`` for goal MDPs and ``"zero"`` otherwise, unless given.
+    """
     rng = np.random.default_rng(seed)
     n_states = int(rng.integers(6, 13))
     n_actions = int(rng.integers(2, 5))
@@ -43,12 +52,15 @@ def random_problem(seed: int) -> Problem:
     # Dirichlet(0.5) rows: stochastic, with a few dominant successors, as in a real task.
     P = rng.dirichlet(np.full(n_states, 0.5), size=(n_states, n_actions))
     R = rng.normal(size=(n_states, n_actions, n_states))
+    if goal:
+        R = np.broadcast_to(terminal.astype(float), R.shape).copy()
     gamma = float(rng.uniform(0.8, 0.99))
     k = int(rng.integers(1, 6))
     phi_max = float(rng.uniform(0.5, 3.0))
     phi = rng.uniform(0.0, phi_max, size=n_states)
     bonuses = rng.uniform(0.1, 2.0, size=k)
-    return Problem(P, R, gamma, terminal, phi, PBRSMS(gamma, k, phi_max, bonuses))
+    convention = terminal_potential or ("goal" if goal else "zero")
+    return Problem(P, R, gamma, terminal, phi, PBRSMS(gamma, k, phi_max, bonuses, convention))
 
 
 def value_iteration(P: np.ndarray, R: np.ndarray, gamma: float, absorbing: np.ndarray) -> np.ndarray:
@@ -66,12 +78,12 @@ def value_iteration(P: np.ndarray, R: np.ndarray, gamma: float, absorbing: np.nd
 
 
 def milestone_tables(pb: Problem) -> tuple[np.ndarray, np.ndarray]:
-    """From the real shaper: m'[m, x] = max(m, level(φ(x))) and Φ̃[s, m] = φ(s) + Ψ(m) (0 if terminal)."""
+    """From the real shaper: m'[m, x] = max(m, level(φ(x))) and Φ̃[s, m] = φ(s) + Ψ(m) (Φ̃_T if terminal)."""
     sh = pb.shaper
     n_m = sh.num_milestones + 1
     m_next = np.array([[max(m, sh.level(p)) for p in pb.phi] for m in range(n_m)])
     full = np.array([[sh.full_potential(p, m) for m in range(n_m)] for p in pb.phi])
-    full[pb.terminal] = 0.0
+    full[pb.terminal] = sh.terminal_full_potential
     return m_next, full
 
 
@@ -130,9 +142,10 @@ def greedy_violations(pb: Problem, reward: np.ndarray, m_next: np.ndarray) -> tu
     return int(bad.sum()), q_aug
 
 
+@pytest.mark.parametrize("goal", [False, True], ids=["zero-terminal", "goal-terminal"])
 @pytest.mark.parametrize("seed", range(30))
-def test_pbrs_ms_preserves_optimal_policy(seed):
-    pb = random_problem(seed)
+def test_pbrs_ms_preserves_optimal_policy(seed, goal):
+    pb = random_problem(seed, goal=goal)
     m_next, full = milestone_tables(pb)
     reward = pbrs_ms_reward(pb, m_next, full)
 
@@ -150,9 +163,11 @@ def test_pbrs_ms_preserves_optimal_policy(seed):
 
     n_bad, q_aug = greedy_violations(pb, reward, m_next)
     assert n_bad == 0
-    # Stronger, as in Ng et al.: Q̃*(s, m, a) = Q*(s, a) − Φ̃(s, m) for every non-terminal (s, m).
+    # Stronger, as in Ng et al.: Q̃*(s, m, a) = c·Q*(s, a) − Φ̃(s, m) for every non-terminal (s, m), with
+    # c = 1 under "zero" and c = 1 + γΦ̃_T under "goal" (the success reward scaled, module docstring).
     q = value_iteration(pb.P, pb.R, pb.gamma, pb.terminal)
-    q_expected = (q[:, None, :] - full[:, :, None]).reshape(n_s * n_m, -1)
+    scale = 1.0 + pb.gamma * pb.shaper.terminal_full_potential
+    q_expected = (scale * q[:, None, :] - full[:, :, None]).reshape(n_s * n_m, -1)
     live = np.repeat(~pb.terminal, n_m)
     np.testing.assert_allclose(q_aug[live], q_expected[live], atol=CHECK_TOL)
 
@@ -181,7 +196,17 @@ def terminal_bootstrapped(pb: Problem, m_next: np.ndarray, full: np.ndarray) -> 
     return pb.R[:, None, :, :] + F[:, :, None, :]
 
 
-@pytest.mark.parametrize("shaping", [action_bonus, one_shot_milestones, terminal_bootstrapped])
+def goal_terminal_without_goal_rewards(pb: Problem, m_next: np.ndarray, full: np.ndarray) -> np.ndarray:
+    """PBRS-MS with Φ̃(terminal) = φ_max + Ψ(K) on an MDP with rewards everywhere (not a goal MDP)."""
+    goal = PBRSMS.from_config(dataclasses.replace(pb.shaper.config, terminal_potential="goal"))
+    full = full.copy()
+    full[pb.terminal] = goal.terminal_full_potential
+    return pbrs_ms_reward(pb, m_next, full)
+
+
+@pytest.mark.parametrize(
+    "shaping", [action_bonus, one_shot_milestones, terminal_bootstrapped, goal_terminal_without_goal_rewards]
+)
 def test_non_potential_shaping_can_change_the_optimal_policy(shaping):
     # The same check must catch a shaping outside the theorem on some MDP; otherwise it proves nothing.
     failing_seeds = []

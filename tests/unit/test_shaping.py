@@ -45,7 +45,8 @@ def episodes(draw, max_len: int = 25):
     exact = st.integers(0, k).map(lambda j: j / k * phi_max)
     phis = draw(st.lists(st.one_of(free, exact), min_size=n + 1, max_size=n + 1))
     rewards = draw(st.lists(st.floats(-2.0, 2.0), min_size=n, max_size=n))
-    return PBRSMSConfig(gamma, k, phi_max, bonuses), phis, rewards
+    terminal = draw(st.sampled_from(["goal", "zero"]))
+    return PBRSMSConfig(gamma, k, phi_max, bonuses, terminal), phis, rewards
 
 
 def run(cfg: PBRSMSConfig, phis, rewards, terminal_last=False) -> list[ShapedStep]:
@@ -165,26 +166,34 @@ def test_telescoping_local_and_full(ep):
 # -- terminal convention ---------------------------------------------------------------------------
 @SETTINGS
 @given(episodes())
-def test_terminated_return_is_env_return_minus_initial_potential(ep):
+def test_terminated_return_telescopes_to_the_terminal_potential(ep):
     cfg, phis, rewards = ep
     g, n = cfg.gamma, len(rewards)
     steps = run(cfg, phis, rewards, terminal_last=True)
     full_ret = math.fsum(g**t * s.reward for t, s in enumerate(steps))
     env_ret = math.fsum(g**t * r for t, r in enumerate(rewards))
     scale = sum(abs(p) for p in phis) + sum(abs(r) for r in rewards) + sum(cfg.bonuses)
-    # Φ̃(terminal) = 0 ⇒ Σ γ^t R'_t = Σ γ^t R_t − φ(s_0) − Ψ(m_0), independent of where it ended.
-    assert math.isclose(full_ret, env_ret - phis[0] - 0.0, rel_tol=1e-9, abs_tol=1e-9 * scale)
-    last = steps[-1]
     prev_phi = phis[-2]
     prev_m = steps[-2].milestone if n > 1 else 0
-    assert last.local == -prev_phi
-    assert close(last.global_, -ref_psi(list(cfg.bonuses), prev_m), sum(cfg.bonuses))
+    last = steps[-1]
+    if cfg.terminal_potential == "zero":
+        # Φ̃(terminal) = 0 ⇒ Σ γ^t R'_t = Σ γ^t R_t − φ(s_0) − Ψ(m_0), independent of where it ended.
+        assert math.isclose(full_ret, env_ret - phis[0] - 0.0, rel_tol=1e-9, abs_tol=1e-9 * scale)
+        assert last.local == -prev_phi
+        assert close(last.global_, -ref_psi(list(cfg.bonuses), prev_m), sum(cfg.bonuses))
+    else:
+        # Φ̃(terminal) = φ_max + Ψ(K) ⇒ Σ γ^t R'_t = Σ γ^t R_t + γ^n Φ̃_T − φ(s_0).
+        top = cfg.phi_max + ref_psi(list(cfg.bonuses), cfg.num_milestones)
+        scale += top
+        assert math.isclose(full_ret, env_ret + g**n * top - phis[0], rel_tol=1e-9, abs_tol=1e-9 * scale)
+        assert close(last.local, g * cfg.phi_max - prev_phi, scale)
+        assert close(last.global_, g * (top - cfg.phi_max) - ref_psi(list(cfg.bonuses), prev_m), scale)
     # The milestone reported on the terminal step is still the updated m_{t+1}.
     assert last.milestone == max(prev_m, ref_level(phis[-1], cfg.num_milestones, cfg.phi_max))
 
 
 def test_terminal_vs_truncation_on_the_same_step():
-    sh = PBRSMS(0.9, 2, 1.0, 2.0)
+    sh = PBRSMS(0.9, 2, 1.0, 2.0, terminal_potential="zero")
     sh.reset(0.4)
     trunc = sh.step(0.8, env_reward=1.0, terminal=False)
     assert trunc.local == pytest.approx(0.9 * 0.8 - 0.4)
@@ -199,6 +208,27 @@ def test_terminal_vs_truncation_on_the_same_step():
     sh.reset(0.0)  # a new episode starts cleanly
     assert not sh.done and sh.milestone == 0
     assert sh.step(0.0).reward == 0.0
+
+
+def test_goal_terminal_pays_the_way_to_the_top():
+    # The default: success is absorbing at φ_max + Ψ(K) = 1 + 4, so reaching it from φ = 0.4, m = 0
+    # pays R + γ·1 − 0.4 + γ·4 − 0: never less than R for a potential inside [0, φ_max].
+    sh = PBRSMS(0.9, 2, 1.0, 2.0)
+    assert sh.config.terminal_potential == "goal" and sh.terminal_full_potential == 5.0
+    sh.reset(0.4)
+    term = sh.step(0.8, env_reward=1.0, terminal=True)
+    assert term.local == pytest.approx(0.9 - 0.4)
+    assert term.global_ == pytest.approx(0.9 * 4.0)
+    assert term.milestone == 1 and sh.done
+    # Hovering just short of success (truncation) never pays more than that success step.
+    sh.reset(0.4)
+    hover = sh.step(0.99, env_reward=0.0, terminal=False)
+    assert hover.reward < term.reward
+
+
+def test_terminal_potential_must_be_known():
+    with pytest.raises(ValueError, match="terminal_potential"):
+        PBRSMSConfig(0.9, 2, 1.0, 1.0, "ceiling")
 
 
 # -- shape_trajectory runs the same loop -----------------------------------------------------------
