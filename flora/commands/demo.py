@@ -37,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from flora.cli import main as flora
-    from flora.rl.report import plot_run, read_csv, success_table
+    from flora.rl.report import invalid_count, plot_run, read_csv, success_table
     from launch_scripts.launcher import Graph, GraphLauncher
 
     run_dir = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
@@ -103,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'env steps':>14}  {'episodes':>8}  {'success':>9}  {'mean return':>11}")
     for span, n, successes, mean_return in success_table(rows):
         print(f"{span:>14}  {n:>8}  {successes:>4}/{n:<4}  {mean_return:>11.3f}")
+    if invalid := invalid_count(rows):
+        print(f"  ({invalid} invalid episode(s) left out: not trained on; reasons in {episodes_csv})")
     plot = plot_run(learner_dir, run_dir / "training.png", f"FLORA + RLPD on {args.task} (lockstep sim)")
     print(f"done in {(time.monotonic() - started) / 60:.1f} min; run directory {run_dir}")
     print(f"  reward artifact {artifact} (report {artifact.with_suffix('.png')})")

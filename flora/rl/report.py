@@ -1,5 +1,10 @@
 """The training report of a run: success and return against wall-clock time and env steps, a
-success-rate table, and the shaped-reward curves of a few rollouts (from the learner's CSV logs)."""
+success-rate table, and the shaped-reward curves of a few rollouts (from the learner's CSV logs).
+
+Invalid episodes (``valid`` = 0 in ``episodes.csv``: a lost camera, a restarted reward node, …) were
+never trained on, and their success and return say nothing about the policy: the table and the plot
+leave them out, and :func:`invalid_count` says how many there were.
+"""
 
 from __future__ import annotations
 
@@ -14,8 +19,18 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def is_valid(row: dict[str, str]) -> bool:
+    """An episode row the learner trained on (rows written before the ``valid`` column count as valid)."""
+    return row.get("valid", "1") not in ("0", "False", "false")
+
+
+def invalid_count(rows: list[dict[str, str]]) -> int:
+    return sum(not is_valid(r) for r in rows)
+
+
 def success_table(rows: list[dict[str, str]], blocks: int = 5) -> list[tuple[str, int, int, float]]:
-    """(env steps range, episodes, successes, mean return) for consecutive blocks of episodes."""
+    """(env steps range, episodes, successes, mean return) for consecutive blocks of valid episodes."""
+    rows = [r for r in rows if is_valid(r)]
     if not rows:
         return []
     out = []
@@ -34,7 +49,7 @@ def plot_run(run_dir: Path, out: Path, title: str, rollouts: int = 3) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    episodes = read_csv(run_dir / "episodes.csv")
+    episodes = [r for r in read_csv(run_dir / "episodes.csv") if is_valid(r)]
     steps = read_csv(run_dir / "steps.csv") if (run_dir / "steps.csv").exists() else []
     env_steps = np.array([int(r["env_steps"]) for r in episodes])
     wall = np.array([float(r["wall_s"]) for r in episodes]) / 60.0
@@ -52,7 +67,8 @@ def plot_run(run_dir: Path, out: Path, title: str, rollouts: int = 3) -> Path:
     axes[1, 0].plot(env_steps, returns, ".", color="tab:blue")
     axes[1, 0].set_xlabel("env steps")
     axes[1, 0].set_ylabel("episode return (shaped)")
-    last = sorted({int(r["episode"]) for r in steps})[-rollouts:]
+    kept = {int(r["episode"]) for r in episodes}
+    last = sorted({int(r["episode"]) for r in steps} & kept)[-rollouts:]
     for episode in last:
         curve = [float(r["reward"]) for r in steps if int(r["episode"]) == episode]
         axes[1, 1].plot(curve, label=f"episode {episode}")
