@@ -53,7 +53,7 @@ from flora.flow.generator import FlowConfig, FlowError, FlowGenerator
 from flora.flow.motion_flow import MotionFlow
 from flora.flow.relocate import RelocationError
 from flora.flow.roi import RoiSpec
-from flora.rl.actions import to_physical
+from flora.rl.actions import ROTATION_SCALE, TRANSLATION_SCALE, to_physical
 from flora.rl.config import RLPDConfig
 from flora.rl.demo_bags import DemoRecord, read_demo_bags
 from flora.rl.demos import DemoEpisode, demo_buffer
@@ -125,8 +125,8 @@ class LockstepSim:
     """sim_franka + franka_bridge + tracker + potential/reward + the learner's transition assembly."""
 
     def __init__(self, task: str, variant: str, roi_spec: RoiSpec, roi_names: Sequence[str], reward: OnlineReward,
-                 image_size: int = 224, max_episode_steps: int = 100, translation_scale: float = 0.02,
-                 rotation_scale: float = 0.25) -> None:
+                 image_size: int = 224, max_episode_steps: int = 100, translation_scale: float = TRANSLATION_SCALE,
+                 rotation_scale: float = ROTATION_SCALE) -> None:
         from flora.sim import make_env
 
         self.env = make_env(task, variant, image_size=image_size)
@@ -502,7 +502,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if abs(artifact.gamma - config.gamma) > 1e-12:
         raise ValueError(f"the artifact's γ {artifact.gamma} differs from RLPD's γ {config.gamma}: invariance is lost")
     roi_names = list(artifact.roi_spec["names"])
-    records = read_demo_bags(bags, artifact, args.task, str(roi_path), roi_names, 0.02, 0.25,
+    records = read_demo_bags(bags, artifact, args.task, str(roi_path), roi_names, TRANSLATION_SCALE, ROTATION_SCALE,
                              args.task == "bulb_unscrew")
     print(f"rl_sim: {args.task}/{args.variant}, artifact {artifact_path}, {len(records)} demos "
           f"({sum(len(r.actions) for r in records)} transitions), UTD {config.utd_ratio}, batch {config.batch_size}, "

@@ -49,7 +49,7 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from flora.rl.actions import to_physical
+from flora.rl.actions import ROTATION_SCALE, TRANSLATION_SCALE, to_physical
 from flora.rl.background import BackgroundTrainer
 from flora.rl.config import RLPDConfig
 from flora.rl.observation import FEATURES_PER_ROI
@@ -77,8 +77,8 @@ class LearnerNodeConfig:
     max_episode_steps: int = 100  # time limit of an episode, in transitions (control steps that got a frame)
     roi_names: tuple[str, ...] = ("gripper", "object", "target")
     rotation: bool = False  # act with end-effector rotation as well as translation
-    translation_scale: float = 0.02  # metres per unit of action
-    rotation_scale: float = 0.25  # radians per unit of action
+    translation_scale: float = TRANSLATION_SCALE  # metres per unit of action (flora.rl.actions explains the default)
+    rotation_scale: float = ROTATION_SCALE  # radians per unit of action
     run_dir: str = "runs/learner"
     demo_dir: str = ""  # demonstration bags (*.mcap) for the demo buffer, relabelled with `artifact`
     artifact: str = ""  # the reward artifact the demos are relabelled with (the reward node's)

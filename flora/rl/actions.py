@@ -13,7 +13,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["to_normalised", "to_physical"]
+__all__ = ["ROTATION_SCALE", "TRANSLATION_SCALE", "to_normalised", "to_physical"]
+
+TRANSLATION_SCALE = 0.04
+"""Default metres per unit of action: the bridge's default step limit (``BridgeLimits.max_step_translation``).
+Scripted demos lead the measured pose by up to 3.6 cm (:func:`flora.sim.record.executed_action`); with a
+smaller scale their fastest actions would clip and the policy could not move as they did."""
+ROTATION_SCALE = 0.3
+"""Default radians per unit of action (the bridge's ``max_step_rotation``; demos turn up to 0.26 rad a step)."""
 
 
 def to_physical(

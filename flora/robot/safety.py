@@ -36,10 +36,12 @@ class BridgeLimits:
     """z of the table surface in the base frame, metres (the sim's table top is z = 0)."""
     table_clearance: float = 0.0
     """Targets stay at least this far above the table: the floor is max(workspace_low z, table + clearance)."""
-    max_step_translation: float = 0.03
-    """Largest translation of one command from the measured pose, metres (per axis)."""
-    max_step_rotation: float = 0.25
-    """Largest rotation of one command from the measured orientation, radians."""
+    max_step_translation: float = 0.04
+    """Largest translation of one command from the measured pose, metres (per axis). The sim's scripted demos lead
+    the measured pose by up to 3.6 cm (``flora.sim.record.executed_action``), so 4 cm lets the policy move as they
+    did; a real arm's config sets its own."""
+    max_step_rotation: float = 0.3
+    """Largest rotation of one command from the measured orientation, radians (demos: up to 0.26)."""
     max_command_rate_hz: float = 50.0
     """Commands closer together than 1 / rate are dropped (the driver is not flooded)."""
     watchdog_timeout_s: float = 0.2

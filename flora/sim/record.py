@@ -6,7 +6,8 @@ the ``sim_franka`` node publishes exactly these, and :func:`record_episodes` wri
 to bags, so a recorded episode and a live one look the same to every consumer.
 
 One bag per episode, ``<task>_<variant>_<policy>_seed<seed>.mcap``, with the camera topics, joint
-states, EE pose, the executed actions (``/flora/action``, metres and radians), success, episode
+states, EE pose, the executed actions (``/flora/action``, metres and radians, see
+:func:`executed_action`), success, episode
 events (START/END) and ground truth under ``/sim/ground_truth/``; a metadata record
 ``flora.episode`` holds task, variant, seed, policy, success, steps and the camera intrinsics.
 """
@@ -62,14 +63,25 @@ def sim_frame_messages(
         truth["keypoints"], truth["progress"], truth["stage"], truth["stage_name"], success, stamp_ns, episode, step)
 
 
-def env_action_to_physical(action: np.ndarray, env: Any) -> tuple[np.ndarray, float]:
-    """The env's normalised action → (end-effector delta in metres / radians, gripper in [0, 1])."""
-    a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-    limits = env.config.limits
-    delta = [a[:3] * limits.max_translation]
+def executed_action(env: Any, measured_before: dict[str, np.ndarray], action: np.ndarray) -> tuple[np.ndarray, float]:
+    """The step's action as the bridge would have to send it: (new target − measured pose, gripper in [0, 1]).
+
+    The env moves its controller's *target* by the action, and the target leads the arm; the bridge
+    (``franka_bridge``, :class:`flora.robot.safety.SafetyFilter`) sets target = *measured* pose + delta.
+    Recording the env's own delta would tell the demo buffer that a command moved the arm ~1.8 cm when
+    the same command moves it ~1.2 cm online; recording target − measured makes a demo's action the one
+    that reproduces its motion through the bridge. Call after ``env.step`` with the observation before it.
+    """
+    from scipy.spatial.transform import Rotation
+
+    controller = env.controller
+    delta = [np.asarray(controller.target_pos, float) - np.asarray(measured_before["ee_pos"], float)]
     if env.rotation:
-        delta.append(a[3:6] * limits.max_rotation)
-    return np.concatenate(delta), float((a[-1] + 1.0) / 2.0)
+        w, x, y, z = (float(v) for v in measured_before["ee_quat"])
+        measured = Rotation.from_quat((x, y, z, w))
+        delta.append((Rotation.from_matrix(controller.target_rot) * measured.inv()).as_rotvec())
+    gripper = float((np.clip(float(np.asarray(action, float)[-1]), -1.0, 1.0) + 1.0) / 2.0)
+    return np.concatenate(delta), gripper
 
 
 @dataclass
@@ -100,10 +112,11 @@ def record_episode(env: Any, policy: Any, path: Path, seed: int, episode: int, p
             if terminated or truncated:
                 break
             action = policy.act(obs, info)
-            delta, gripper = env_action_to_physical(action, env)
+            before = obs
+            obs, _, terminated, truncated, info = env.step(action)
+            delta, gripper = executed_action(env, before, action)
             bag.write(topics.flora.action, "flora_msgs/msg/Action",
                       convert.action_fields(delta, gripper, stamp, episode, step + 1), stamp)
-            obs, _, terminated, truncated, info = env.step(action)
             success = success or bool(info["success"])
             step += 1
             stamp += step_ns
