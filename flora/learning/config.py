@@ -32,3 +32,5 @@ class LearnConfig:
     reach_check_weight: float = _opt("weight of the reach check (a gripper ending 20 cm beside the first "
                                      "stage's target must not complete it) in the search; 0: reported only",
                                      default=0.0)
+    setback_weight: float = _opt("weight of the setback check (a demo's potential must not fall and stay below "
+                                 "its best) in the search; 0: reported only", default=2.0)

@@ -32,6 +32,18 @@ subtracted from the selection value (and, scaled to the training split, from the
 objective, so BO does not loosen a goal until any approach completes the reach). Needs the
 gripper's RoI (``reach_check_roi``; off otherwise).
 
+Setback check (measured always; in the selection and the inner loop with ``setback_weight`` > 0): on a
+demonstration the potential should not fall and stay fallen. ``setback`` is a demo's largest drop of
+its potential (smoothed by a running median over ``setback_window`` frames, so a one-frame tracking
+glitch does not count) below the best it reached before; the mean over the demos is reported in the
+artifact's scores and ``setback_weight × setback`` is subtracted from the selection value (scaled to
+the training split, from the inner loop's objective). Why, measured (``bench/rl_sim.py``, box_open): a
+reach stage scored on ``min_distance(gripper, handle)`` with its goal at 3.5 cm fell from 1/3 to 0.25
+when the closing fingers hid the handle's nearest points (their re-seeded replacements lie farther)
+and stayed there until the lid rose — RLPD learned to hover at the handle, 0/20 at 4k env steps; the
+same program with the goal at 6.5 cm (no setback) gave 17/20. J alone prefers the tighter goal: its
+C_pbrs and C_prog count a finished stage's plateau against it, and the fall costs them one frame.
+
 Per-stage scores given to the proposer (over D_demo):
 
 * ``stage_acc/k`` — fraction of frames labelled k whose predicted stage is k;
@@ -128,7 +140,14 @@ class SearchConfig:
     gripper–handle, gain 0.03 vs 1.0) with better reward rank / difference on fresh trajectories but lower
     process alignment (bench/reward_quality.py); the Meta-World figures were measured without it."""
 
+    setback_weight: float = 2.0
+    """Weight of the setback check (module docstring) in the selection value and the inner loop (0: reported only)."""
+    setback_window: int = 3
+    """Frames of the running median the setback check smooths each demo's potential with (odd, >= 1)."""
+
     def __post_init__(self) -> None:
+        if self.setback_window < 1 or self.setback_window % 2 == 0:
+            raise ValueError(f"setback_window must be an odd number >= 1, got {self.setback_window}")
         for name in ("iterations", "candidates", "top_m", "bo_budget", "bo_initial_points"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -156,6 +175,8 @@ class CandidateRecord:
     """J per trajectory on D_demo with the scene scaled (``SearchConfig.invariance_scales``), mean."""
     reach_gain: float | None = None
     """Share of the first stage's potential gain a gripper reaching beside the target still earns (reach check)."""
+    setback: float | None = None
+    """Mean over D_demo of each demo's largest sustained fall of the potential below its best so far."""
     curves: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     """(potentials, stages) per demo of D_demo (train first, then val) at θ*."""
 
@@ -168,6 +189,8 @@ class CandidateRecord:
             terms["J_scaled"] = self.invariance
         if self.reach_gain is not None:
             terms["reach_gain_beside_target"] = self.reach_gain
+        if self.setback is not None:
+            terms["setback"] = self.setback
         return ScoredCandidate(program=self.program, theta=dict(self.theta), train_score=self.train.mean,
                                val_score=self.val.mean, terms=terms, curve_summary=self.curve_summary(),
                                iteration=self.iteration)
@@ -279,6 +302,26 @@ def sideways_reach_flows(d: LabelledDemo, gripper: str, offset: np.ndarray) -> l
     return out
 
 
+def setback(potentials: np.ndarray, window: int = 3) -> float:
+    """Largest fall of ``potentials`` below their best so far, after a running median over ``window`` frames.
+
+    The median (edges padded with the end values) removes falls shorter than ``window // 2 + 1`` frames: a
+    tracking glitch of one frame is not a setback, a potential that drops and stays down is.
+    """
+    p = np.asarray(potentials, dtype=float).reshape(-1)
+    if p.size == 0:
+        return 0.0
+    half = window // 2
+    padded = np.pad(p, (half, half), mode="edge")
+    smooth = np.median(np.lib.stride_tricks.sliding_window_view(padded, window), axis=1)
+    return float(np.max(np.maximum.accumulate(smooth) - smooth))
+
+
+def mean_setback(curves: Sequence[tuple[np.ndarray, np.ndarray]], window: int) -> float:
+    """:func:`setback` averaged over the demos' (potentials, stages) curves."""
+    return float(np.mean([setback(p, window) for p, _ in curves])) if curves else 0.0
+
+
 def reach_gain(compiled: CompiledPotential, theta: dict[str, float], demos: Sequence[LabelledDemo],
                offset: float, gripper: str = "gripper") -> float | None:
     """Share of each demo's first-stage potential gain that a gripper ending ``offset`` m beside it keeps.
@@ -337,7 +380,10 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
 
     def objective(x: np.ndarray) -> float:
         theta = dict(zip(names, (float(v) for v in x), strict=True))
-        total = evaluate(compiled, theta, train, config.gamma, config.weights)[0].total
+        score, curves = evaluate(compiled, theta, train, config.gamma, config.weights)
+        total = score.total
+        if config.setback_weight > 0:  # θ decides it: a goal the stage cannot hold through the next one
+            total -= config.setback_weight * len(train) * mean_setback(curves, config.setback_window)
         if config.reach_check_weight > 0:  # θ too: a goal so loose that any approach completes the reach
             gain = reach_gain(compiled, theta, train, config.reach_check_offset, config.reach_check_roi)
             total -= config.reach_check_weight * len(train) * (gain or 0.0)
@@ -376,6 +422,9 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
                                        config.reach_check_roi)
         if record.reach_gain is not None and config.reach_check_weight > 0:
             record.value -= config.reach_check_weight * record.reach_gain
+        record.setback = mean_setback(record.curves, config.setback_window)
+        if config.setback_weight > 0:
+            record.value -= config.setback_weight * record.setback
     except (ProgramError, ValueError) as exc:
         record.error = f"fails at θ*: {exc}"
         record.value = -math.inf

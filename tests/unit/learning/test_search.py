@@ -15,9 +15,11 @@ from flora.learning.search import (
     _inner_loop,
     evaluate,
     late_start_demos,
+    mean_setback,
     reach_gain,
     run_search,
     scaled_demos,
+    setback,
     stage_diagnostics,
 )
 from flora.learning.surrogate import SurrogateWeights
@@ -142,3 +144,36 @@ def test_the_reach_check_catches_a_reach_that_only_measures_height(splits) -> No
     assert gains["height_only"] > 0.95  # descending beside the block earns the whole reach
     assert gains["distance"] < 0.75  # ending 10 cm beside a block it came 27 cm to: ~2/3 of the gain
     assert reach_gain(compile_program(distance), {}, demos, 0.10, "gripper") is None  # no such RoI: no check
+
+
+def test_setback_is_a_fall_that_lasts_not_a_glitch() -> None:
+    rising = np.linspace(0.0, 1.0, 20)
+    assert setback(rising) == 0.0
+    glitch = rising.copy()
+    glitch[8] = 0.0  # one frame lost: the running median ignores it
+    assert setback(glitch) == 0.0
+    fallen = np.array([0.0, 0.2, 0.33, 0.33, 0.25, 0.25, 0.25, 0.25, 0.4, 0.6])  # held 0.33, fell to 0.25
+    assert setback(fallen) == pytest.approx(0.08)
+    assert setback(fallen, window=1) == pytest.approx(0.08)
+    assert setback(glitch, window=1) == pytest.approx(rising[7])  # unsmoothed, the glitch counts
+    assert mean_setback([(rising, rising), (fallen, fallen)], 3) == pytest.approx(0.04)
+    assert setback(np.array([])) == 0.0
+
+
+def test_the_setback_check_lowers_the_selection_value(splits) -> None:
+    train, val = splits
+    # Progress towards the bin that starts over from 0 when the hand leaves the block: a demo's potential falls.
+    source = (
+        "def potential(o_t, o_0, theta):\n"
+        "    near = distance(o_t, 'hand', 'block') < theta['near']\n"
+        "    p = progress(distance(o_t, 'block', 'bin'), distance(o_0, 'block', 'bin'), 0.02)\n"
+        "    return (p if near else 0.0), 0\n"
+    )
+    program = PotentialProgram("falls", source, (ParameterSpec("near", 0.0, 0.3, 0.05),))
+    plain = _inner_loop(program, 0, train, val, SearchConfig(bo_budget=4, setback_weight=0.0), 1, seed=0)
+    weighted = _inner_loop(program, 0, train, val, SearchConfig(bo_budget=4, setback_weight=5.0), 1, seed=0)
+    assert plain.setback is not None and weighted.setback is not None
+    assert weighted.value <= plain.value + 1e-9
+    assert "setback" in weighted.scored().terms
+    with pytest.raises(ValueError, match="setback_window"):
+        SearchConfig(setback_window=2)
