@@ -185,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--iterations", type=int, default=LearnConfig.iterations)
     parser.add_argument("--candidates", type=int, default=LearnConfig.candidates)
     parser.add_argument("--bo-budget", type=int, default=LearnConfig.bo_budget)
+    parser.add_argument("--reach-check-weight", type=float, default=LearnConfig.reach_check_weight)
+    parser.add_argument("--setback-weight", type=float, default=LearnConfig.setback_weight)
     parser.add_argument("--cache", type=Path, default=Path("bench/results/reward_quality_cache"))
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--relearn", action="store_true", help="learn again even if the cached artifact exists")
@@ -232,7 +234,8 @@ def main(argv: list[str] | None = None) -> int:
             label_acc = artifact.scores.get("label_accuracy")
         else:
             config = LearnConfig(labels=args.labels, seed=args.seed, iterations=args.iterations,
-                                 candidates=args.candidates, bo_budget=args.bo_budget)
+                                 candidates=args.candidates, bo_budget=args.bo_budget,
+                                 reach_check_weight=args.reach_check_weight, setback_weight=args.setback_weight)
             t_learn = time.perf_counter()
             learned = learn([], spec, config, progress=False, log=print, demo_set=DemoSet(demos, skipped))
             learn_seconds = time.perf_counter() - t_learn

@@ -63,6 +63,7 @@ from flora.rl.transitions import Observation, Transition, TransitionAssembler
 from flora.robot.safety import BridgeLimits, SafetyFilter
 from flora.robot.sim_driver import SimArmDriver
 from flora.shaping import PBRSMS, PBRSMSConfig, shape_trajectory
+from flora.sim.record import ACTIONS_FORMAT
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
@@ -386,6 +387,13 @@ def prepare(task: str, artifact_path: Path | None, cache: Path, seed: int, demos
     if not bags:
         demo_dir = cache / "demos"
         bags = sorted(demo_dir.glob("*.mcap"))
+        if bags and not all(_actions_format(b) == ACTIONS_FORMAT for b in bags):
+            print(f"rl_sim: {demo_dir} holds demos recorded with older action semantics: recording them again "
+                  f"(and learning the cached reward again)", flush=True)
+            for b in bags:
+                b.unlink()
+            (cache / "reward.yaml").unlink(missing_ok=True)
+            bags = []
         if len(bags) < demos:
             if flora(["sim", "record", "--task", task, "--episodes", str(demos), "--seed", str(seed),
                       "--out", str(demo_dir)]) != 0:
@@ -398,6 +406,12 @@ def prepare(task: str, artifact_path: Path | None, cache: Path, seed: int, demos
                  "--out", str(artifact_path), "--seed", str(seed), *learn_options]) != 0:
             raise RuntimeError(f"flora learn failed for {task}")
     return artifact_path, roi_spec, bags
+
+
+def _actions_format(bag: Path) -> str:
+    from flora.bags import BagReader
+
+    return BagReader(bag).metadata().get("flora.episode", {}).get("actions", "")
 
 
 # --- report ---------------------------------------------------------------------------------------------

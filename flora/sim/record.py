@@ -29,6 +29,9 @@ NS_PER_S = 1_000_000_000
 POLICY_KINDS = {"scripted": "scripted", "noisy": "partial", "partial": "partial", "random": "random"}
 CAMERA_FRAME = "camera_color_optical_frame"
 BASE_FRAME = "base"
+ACTIONS_FORMAT = "target_minus_measured"
+"""``flora.episode`` metadata ``actions``: what ``/flora/action`` holds (:func:`executed_action`). Bags recorded
+before it held the env's own delta (relative to the controller's target) and carry no such key."""
 
 
 @dataclass(frozen=True)
@@ -125,7 +128,7 @@ def record_episode(env: Any, policy: Any, path: Path, seed: int, episode: int, p
         intrinsics = env.camera_intrinsics()
         bag.add_metadata("flora.episode", {
             "task": task, "variant": variant, "seed": str(seed), "policy": policy_name, "success": str(success),
-            "steps": str(step), "control_hz": str(env.config.control_hz),
+            "steps": str(step), "control_hz": str(env.config.control_hz), "actions": ACTIONS_FORMAT,
             "camera_intrinsics": json.dumps({k: getattr(intrinsics, k) for k in
                                              ("width", "height", "fx", "fy", "cx", "cy")}),
         })

@@ -67,3 +67,14 @@ def test_recorded_actions_reproduce_the_demo_through_the_bridge(task):
     assert error < 0.003, f"replaying the recorded actions strays {error * 100:.2f} cm from the demo"
     naive = np.linalg.norm(replay(task, raw) - path, axis=1).max()
     assert naive > 3 * max(error, 0.002), f"control: the env's own deltas stray only {naive * 100:.2f} cm"
+
+
+def test_recorded_bags_say_what_their_actions_are(tmp_path):
+    from flora.bags import BagReader
+    from flora.sim.record import ACTIONS_FORMAT, record_episode
+
+    env = make_env("box_open", image_size=32)
+    path = tmp_path / "demo.mcap"
+    record_episode(env, make_policy("scripted", env, seed=SEED), path, SEED, 0, "scripted")
+    env.close()
+    assert BagReader(path).metadata()["flora.episode"]["actions"] == ACTIONS_FORMAT
