@@ -31,6 +31,6 @@ class LearnConfig:
     train_fraction: float = _opt("share of demonstrations in the training split", default=0.6)
     reach_check_weight: float = _opt("weight of the reach check (a gripper ending 20 cm beside the first "
                                      "stage's target must not complete it) in the search; 0: reported only",
-                                     default=0.0)
+                                     default=0.5)
     setback_weight: float = _opt("weight of the setback check (a demo's potential must not fall and stay below "
                                  "its best) in the search; 0: reported only", default=2.0)

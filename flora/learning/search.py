@@ -20,7 +20,7 @@ another start only the second kind still works. The altered copies (what another
 another start configuration do to what a program measures) let the outer loop prefer the
 invariant structure; θ is still tuned on D_train alone.
 
-Reach check (measured always; in the selection only with ``reach_check_weight`` > 0): a first
+Reach check (measured always; in the selection with ``reach_check_weight`` > 0, the default): a first
 stage that a gripper completes by moving *beside* its target is gameable — an RL policy finds that
 motion (measured: a reach stage scored on the gripper's height alone trained RLPD to descend
 anywhere, 0/20 successes at 12k steps in ``bench/rl_sim.py``). Each demo's first-stage frames are
@@ -134,12 +134,12 @@ class SearchConfig:
     """Metres the gripper ends beside its first-stage target in the reach check (module docstring)."""
     reach_check_roi: str = "gripper"
     """The RoI the reach check pushes sideways: the robot's gripper (the check is off when no RoI has this name)."""
-    reach_check_weight: float = 0.0
-    """Weight of the reach check's gain in the selection value and the inner loop (0: measured and reported
-    only). Off by default until RL confirms it: on box_open, weight 0.5 chose a sound reach (min distance
-    gripper–handle, gain 0.03 vs 1.0) with better reward rank / difference on fresh trajectories but lower
-    process alignment (bench/reward_quality.py); the Meta-World figures were measured without it."""
-
+    reach_check_weight: float = 0.5
+    """Weight of the reach check's gain in the selection value and the inner loop (0: measured and reported only).
+    Measured on box_open (bench/rl_sim.py, 12k env steps): without it the search chose a reach scored on the
+    gripper's height alone (gain 1.0) and RLPD learned to descend anywhere (0/20); with 0.5 (and the setback
+    check) it chose min distance gripper–handle (gain 0.03) and RLPD succeeded from 2k env steps on. Costs
+    process alignment on some variants (bench/reward_quality.py); the Meta-World figures were measured without it."""
     setback_weight: float = 2.0
     """Weight of the setback check (module docstring) in the selection value and the inner loop (0: reported only)."""
     setback_window: int = 3
