@@ -15,6 +15,7 @@ very same transitions with another reward (bench/rl_sim.py: sparse, privileged d
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,8 @@ from flora.artifact import RewardArtifact
 from flora.rl.actions import to_normalised
 from flora.rl.demos import DemoEpisode
 from flora.rl.observation import build_observation
+
+log = logging.getLogger(__name__)
 
 __all__ = ["DemoRecord", "demo_episodes", "read_demo_bags"]
 
@@ -75,9 +78,13 @@ def read_demo_bags(
     bags: Sequence[str | Path], artifact: RewardArtifact, task_spec: str, roi_spec: str | None,
     roi_names: Sequence[str], translation_scale: float, rotation_scale: float, rotation: bool,
 ) -> list[DemoRecord]:
-    """One :class:`DemoRecord` per usable bag (a bag with no action is skipped; ValueError naming a broken one)."""
+    """One :class:`DemoRecord` per usable bag; ValueError naming a broken one.
+
+    Skipped with a warning, as ``flora learn`` skips them: a bag with no action, and one whose flow cannot be
+    made (e.g. an RoI that does not relocate on its first frame). ValueError when no bag is left.
+    """
     from flora.flow.roi import RoiSpec
-    from flora.learning.dataset import load_demo
+    from flora.learning.dataset import DatasetError, load_demo
     from flora.learning.task_spec import TaskSpec
     from flora.reward import EpisodePotential
 
@@ -85,7 +92,11 @@ def read_demo_bags(
     rois = RoiSpec.load(roi_spec) if roi_spec else None
     out = []
     for bag in map(Path, bags):
-        demo = load_demo(bag, spec, rois)
+        try:
+            demo = load_demo(bag, spec, rois)
+        except DatasetError as exc:
+            log.warning("skipping demo %s: %s", bag.name, exc)
+            continue
         poses, widths, actions = _proprio_and_actions(bag)
         potential = EpisodePotential(artifact)
         observations, potentials, acts = [], [], []
@@ -106,6 +117,8 @@ def read_demo_bags(
             continue
         out.append(DemoRecord(bag, np.array(observations), np.array(acts), np.array(potentials, float),
                               np.asarray(demo.successes, bool), demo.oracle_progress))
+    if bags and not out:
+        raise ValueError(f"none of the {len(bags)} demo bags is usable (see the warnings above)")
     return out
 
 

@@ -108,3 +108,18 @@ def test_the_command_line_writes_the_table_json_and_plot(setup: dict, capsys: py
     assert out.with_suffix(".png").is_file() and "sparse" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         setup["bench"].parse_args(["--rewards", "flora,shaped"])
+
+
+def test_a_demo_whose_flow_fails_is_skipped(setup: dict, caplog: pytest.LogCaptureFixture) -> None:
+    # A truncated copy of the demo cannot give a flow: skipped with a warning naming it, the good one kept;
+    # with no usable bag left it is an error.
+    broken = setup["tmp"] / "broken.mcap"
+    data = setup["bags"][0].read_bytes()
+    broken.write_bytes(data[: len(data) // 50])
+    args = (setup["artifact"], "box_open", str(setup["roi"]), ["gripper", "handle", "box"], 0.02, 0.25, False)
+    with caplog.at_level("WARNING"):
+        records = read_demo_bags([broken, *setup["bags"]], *args)
+    assert [r.bag for r in records] == setup["bags"]
+    assert "broken.mcap" in caplog.text
+    with pytest.raises(ValueError, match="none of the 1 demo bags"):
+        read_demo_bags([broken], *args)
