@@ -11,11 +11,33 @@ order, per RoI:
    has a reference depth) are matched to features of the new frame that lie above the table
    (Lowe's ratio test); a homography (or, with few matches, a similarity) is fitted by RANSAC and
    carries the box's corners. Small images are upscaled first, so 224x224 frames still give
-   features on centimetre-sized objects.
+   features on centimetre-sized objects. A fit below ``sift_verify_below`` (0.8) confidence must
+   also agree with step 3 run independently: the template search's best match over the whole
+   frame must be distinctive and put the box centre within ``verify_px`` (0.8 % of the image
+   diagonal, 2.5 px at 224x224) of the fit's; otherwise the fit is dropped and the RoI goes on
+   to step 3, which accepts only on its own thresholds, so an RoI on which the two methods
+   disagree and the template is weak fails loudly.
 3. **Masked template matching.** For objects with too little texture or too repetitive a texture
    for features, normalised cross-correlation of the (lightly blurred) reference patch, object
-   pixels only, over the new frame's above-table pixels, at a few scales and in-plane turns; the
-   best match must also beat the best match elsewhere by a margin.
+   pixels only, over the new frame's above-table pixels, at a few scales and turns; the best match
+   must also beat the best match elsewhere by a margin. The correlation is colour-aware: both
+   images are centred on the object's mean reference colour (not on each window's own mean), so a
+   window of another colour scores low even where its shading pattern is alike, and pixels off the
+   table count as missing rather than as black. Turns are tried in the image plane and as turns
+   on a foreshortened table (an object's yaw seen from an oblique camera).
+
+Where the verification rule comes from (peg_insert seeds 0-19, 200-219, 100000-100019 and
+box_open 100000-100019 at 224x224, against segmentation boxes): every wrong SIFT box (centre more
+than 2 cm off; 12 of 174 fits, on the fixture, the box and the handle) had confidence 0.25-0.65,
+while the template's best match landed within 1.5 cm of the truth on every one of those RoIs,
+even where its score was too low to accept. On the 64 fits within 1 cm of the truth on those
+RoIs and the peg, the two methods' box centres agree to 1.0 px at the median and 2.6 px at the
+95th percentile (4.5 px at most, on the 83 px box); the wrong fits disagree by 3.2-12 px. The
+radius sits at that 95th percentile: wider lets the nearest wrong fits through (3.2-3.7 px),
+narrower drops more good fits (which then need the template's own score). The gate,
+0.8, leaves a margin above the highest wrong fit (0.65); below it a fit may have many outliers or
+too few inliers to trust the count alone. A fit the template contradicts is not overruled by the
+template's say alone: the template result still needs its own score and margin.
 
 When the spec has reference labels (per-object pixels), the RoI's labelled pixels are carried by
 the same transform into the new frame (``RoiLocation.mask``), so seeding can use the object's own
@@ -72,11 +94,23 @@ class RelocationConfig:
     template_min_score: float = 0.8  # normalised cross-correlation a template match needs
     template_min_margin: float = 0.05  # ... and by how much it must beat the best match elsewhere
     template_scales: tuple[float, ...] = (0.8, 0.9, 1.0, 1.12, 1.25)
-    template_angles: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0)  # in-plane turns tried, degrees
+    # In-plane turns tried, degrees: every 7.5 degrees up to a quarter turn either way (an object's
+    # yaw differs between episodes; a coarser grid leaves the correlation well below its peak).
+    template_angles: tuple[float, ...] = tuple(7.5 * k for k in range(-6, 7))
+    # Foreshortening of the table seen obliquely, as the ratio of its image height to its width:
+    # each turn is also tried as D R D^-1 with D = diag(1, squash), i.e. a yaw on the table rather
+    # than in the image. 1.0 alone: image-plane turns only.
+    template_turn_squash: tuple[float, ...] = (1.0, 0.8)
     # Blur (sigma, pixels) before template matching: texture that turns with the object (a peg's
     # yaw) matters less than its shape and colour.
     template_blur: float = 1.0
     min_foreground_pixels: int = 8  # a relocated box must hold this many above-table pixels
+    # A SIFT fit below this confidence is accepted only when the template search, run on its own
+    # over the whole frame, puts its best match's box centre within ``verify_px`` of the fit's;
+    # else the RoI falls through to the template path. 0 disables the check. See the module
+    # docstring for where 0.8 and 0.008 come from.
+    sift_verify_below: float = 0.8
+    verify_px: float = 0.008  # the agreement radius, as a fraction of the image diagonal (2.5 px at 224x224)
 
 
 @dataclass(frozen=True)
@@ -295,6 +329,13 @@ class SiftRelocator:
     def _by_template(
         self, name: str, spec: RoiSpec, foreground: np.ndarray | None, rgb: np.ndarray, valid: np.ndarray | None
     ) -> RoiLocation:
+        return self._accept_template(name, spec, rgb, self._template_match(name, spec, foreground, rgb, valid))
+
+    def _template_match(
+        self, name: str, spec: RoiSpec, foreground: np.ndarray | None, rgb: np.ndarray, valid: np.ndarray | None
+    ) -> tuple[float, float, np.ndarray | None]:
+        """The best placement of the RoI's masked template over the frame, whatever its score:
+        (score, margin over the best match elsewhere, reference -> frame transform or None)."""
         cfg = self.config
         w, h = spec.image_size
         box = spec.boxes[name].clipped(w, h)
@@ -308,42 +349,78 @@ class SiftRelocator:
         pmask = np.ones(patch.shape[:2], dtype=np.float32)
         if foreground is not None and foreground[y0:y1, x0:x1].sum() >= cfg.min_foreground_pixels:
             pmask = foreground[y0:y1, x0:x1].astype(np.float32)
+        # Colour-aware correlation: centre both images on the object's mean reference colour and
+        # correlate without re-centring each window (TM_CCORR_NORMED). Per-window centring
+        # (TM_CCOEFF_NORMED) discards colour, leaving only the shading and texture of a low-texture
+        # object, which its yaw changes; here a window of another colour is penalised by its
+        # offset from the object's colour, and one of the right colour by its difference in
+        # shading, while a uniform window of the object's colour is no better than a mismatch.
+        mean_colour = (patch * pmask[..., None]).sum(axis=(0, 1)) / max(float(pmask.sum()), 1.0)
+        patch = patch - mean_colour
         frame = rgb.astype(np.float32)
         if blur > 0:
             frame = cv2.GaussianBlur(frame, (0, 0), blur)
+        frame = frame - mean_colour
         if valid is not None:
-            # The table is blanked out: the match is on objects only, wherever they now stand.
+            # The table is blanked out: the match is on objects only, wherever they now stand. A
+            # blanked pixel (zero after centring) adds nothing to either side of the correlation:
+            # it counts as missing, and a window mostly off the objects cannot score high.
             frame = frame * valid[..., None]
         best = (-1.0, 0.0, None, None)  # score, margin, (u, v), patch -> template affine
         ph, pw = patch.shape[:2]
+        centre = np.array([(pw - 1) / 2.0, (ph - 1) / 2.0])
+        corners = np.array([[0, 0, 1], [pw - 1, 0, 1], [pw - 1, ph - 1, 1], [0, ph - 1, 1]], float)
         for s in cfg.template_scales:
-            for angle in cfg.template_angles:
-                # Patch -> template canvas: rotate and scale about the patch centre, then shift so
-                # the rotated patch's bounding box starts at (0, 0).
-                affine = cv2.getRotationMatrix2D(((pw - 1) / 2.0, (ph - 1) / 2.0), angle, s)
-                corners = np.array([[0, 0, 1], [pw - 1, 0, 1], [pw - 1, ph - 1, 1], [0, ph - 1, 1]], float)
-                mapped = corners @ affine.T
-                affine[:, 2] -= mapped.min(axis=0)
-                tw, th = (np.ceil(mapped.max(axis=0) - mapped.min(axis=0)).astype(int) + 1).tolist()
-                if tw >= frame.shape[1] or th >= frame.shape[0] or min(tw, th) < 2:
-                    continue
-                t = cv2.warpAffine(patch, affine, (tw, th), flags=cv2.INTER_LINEAR)
-                tm = cv2.warpAffine(pmask, affine, (tw, th), flags=cv2.INTER_NEAREST)
-                if tm.sum() < cfg.min_foreground_pixels:
-                    continue
-                score_map = cv2.matchTemplate(frame, t, cv2.TM_CCOEFF_NORMED, mask=np.repeat(tm[..., None], 3, axis=2))
-                score_map[~np.isfinite(score_map)] = -1.0
-                _, peak, _, loc = cv2.minMaxLoc(score_map)
-                if peak <= best[0]:
-                    continue
-                # Distinctiveness: the best score more than a template size away from the peak
-                # (nearer is the flank of the same peak).
-                rest = score_map.copy()
-                rest[max(0, loc[1] - th) : loc[1] + th + 1, max(0, loc[0] - tw) : loc[0] + tw + 1] = -1.0
-                margin = peak - float(rest.max()) if rest.size else peak
-                best = (float(peak), float(margin), loc, affine)
+            for squash in cfg.template_turn_squash:
+                for angle in cfg.template_angles:
+                    if squash != 1.0 and angle == 0.0:
+                        continue  # the same template as the image-plane turn by 0
+                    # Patch -> template canvas: turn (on the foreshortened table: D R D^-1) and
+                    # scale about the patch centre, then shift so the warped patch's bounding box
+                    # starts at (0, 0).
+                    d = np.diag([1.0, squash])
+                    linear = d @ cv2.getRotationMatrix2D((0.0, 0.0), angle, s)[:, :2] @ np.linalg.inv(d)
+                    affine = np.hstack([linear, (centre - linear @ centre)[:, None]])
+                    mapped = corners @ affine.T
+                    affine[:, 2] -= mapped.min(axis=0)
+                    tw, th = (np.ceil(mapped.max(axis=0) - mapped.min(axis=0)).astype(int) + 1).tolist()
+                    if tw >= frame.shape[1] or th >= frame.shape[0] or min(tw, th) < 2:
+                        continue
+                    t = cv2.warpAffine(patch, affine, (tw, th), flags=cv2.INTER_LINEAR)
+                    tm = cv2.warpAffine(pmask, affine, (tw, th), flags=cv2.INTER_NEAREST)
+                    if tm.sum() < cfg.min_foreground_pixels:
+                        continue
+                    score_map = cv2.matchTemplate(
+                        frame, t, cv2.TM_CCORR_NORMED, mask=np.repeat(tm[..., None], 3, axis=2)
+                    )
+                    score_map[~np.isfinite(score_map)] = -1.0
+                    _, peak, _, loc = cv2.minMaxLoc(score_map)
+                    if peak <= best[0]:
+                        continue
+                    # Distinctiveness: the best score more than a template size away from the peak
+                    # (nearer is the flank of the same peak).
+                    rest = score_map.copy()
+                    rest[max(0, loc[1] - th) : loc[1] + th + 1, max(0, loc[0] - tw) : loc[0] + tw + 1] = -1.0
+                    margin = peak - float(rest.max()) if rest.size else peak
+                    best = (float(peak), float(margin), loc, affine)
         score, margin, loc, affine = best
         if loc is None:
+            return score, margin, None
+        # Reference pixels -> frame: into the patch, through the template affine, to the match.
+        transform = (
+            np.array([[1.0, 0.0, loc[0]], [0.0, 1.0, loc[1]], [0.0, 0.0, 1.0]])
+            @ np.vstack([affine, [0.0, 0.0, 1.0]])
+            @ np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        )
+        return score, margin, transform
+
+    def _accept_template(
+        self, name: str, spec: RoiSpec, rgb: np.ndarray, match: tuple[float, float, np.ndarray | None]
+    ) -> RoiLocation:
+        """The template match as a location, or RelocationError when it is too weak or not distinctive."""
+        cfg = self.config
+        score, margin, transform = match
+        if transform is None:
             raise RelocationError(name, 0.0, "template matching found nothing", cfg.template_min_score)
         if score < cfg.template_min_score or margin < cfg.template_min_margin:
             raise RelocationError(
@@ -353,58 +430,89 @@ class SiftRelocator:
                 f"{margin:.2f} (need {cfg.template_min_score:.2f} and {cfg.template_min_margin:.2f})",
                 cfg.template_min_score,
             )
-        # Reference pixels -> frame: into the patch, through the template affine, to the match.
-        transform = (
-            np.array([[1.0, 0.0, loc[0]], [0.0, 1.0, loc[1]], [0.0, 0.0, 1.0]])
-            @ np.vstack([affine, [0.0, 0.0, 1.0]])
-            @ np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-        )
         new = carry_box(name, spec.boxes[name], transform, (rgb.shape[1], rgb.shape[0]), cfg, score)
         return RoiLocation(name, new, float(np.clip(score, 0.0, 1.0)), "template", transform)
+
+    def _verify(
+        self, loc: RoiLocation, spec: RoiSpec, match: tuple[float, float, np.ndarray | None], size: tuple[int, int]
+    ) -> None:
+        """Raise unless the template search's best match (found independently of ``loc``) agrees
+        with the SIFT fit ``loc``: distinctive, and its box centre within ``verify_px`` of the fit's."""
+        cfg = self.config
+        radius = cfg.verify_px * float(np.hypot(*size))
+        need = f"a SIFT fit below confidence {cfg.sift_verify_below:.2f} must agree with the template match"
+        score, margin, transform = match
+        if transform is None or margin < cfg.template_min_margin:
+            raise RelocationError(
+                loc.name,
+                loc.confidence,
+                f"{need}, but that found no distinctive match (margin {margin:.2f})",
+                cfg.sift_verify_below,
+            )
+        centre = cv2.perspectiveTransform(spec.boxes[loc.name].center()[None, None].astype(np.float64), transform)
+        dist = float(np.linalg.norm(centre[0, 0] - loc.box.center()))
+        if not dist <= radius:
+            raise RelocationError(
+                loc.name,
+                loc.confidence,
+                f"{need}, but its best match ({score:.2f}) is {dist:.1f} px away (allowed {radius:.1f})",
+                cfg.sift_verify_below,
+            )
 
     # --- the cascade -----------------------------------------------------------------------------
     def relocate(self, spec: RoiSpec, rgb: np.ndarray, valid: np.ndarray | None = None) -> dict[str, RoiLocation]:
         rgb = check_rgb(rgb)
         if valid is not None and valid.shape != rgb.shape[:2]:
             raise ValueError(f"valid mask is {valid.shape} but the frame is {rgb.shape[:2]}")
+        cfg = self.config
         size = (rgb.shape[1], rgb.shape[0])
         reference, foreground = self._reference(spec)
         uv, desc = self._features(rgb, valid)
         found: dict[str, RoiLocation] = {}
         failures: dict[str, RelocationError] = {}
         # Parents first: an attached RoI is carried by its parent's transform when it can be — the
-        # parent is the larger, better-featured surface, so its transform is the surer one.
+        # parent is the larger, better-featured surface, so its transform is the surer one. Each
+        # RoI runs the whole cascade before the next, so a parent found by its template carries
+        # its children too.
         order = sorted(spec.names, key=lambda n: n in spec.moves_with)
         for name in order:
+            attempts: list[RelocationError] = []
+            matches: list[tuple[float, float, np.ndarray | None]] = []  # the template search, run once
+
+            def template(name: str = name, matches: list = matches) -> tuple[float, float, np.ndarray | None]:
+                if not matches:
+                    matches.append(self._template_match(name, spec, foreground, rgb, valid))
+                return matches[0]
+
             parent = spec.moves_with.get(name)
             if parent in found:
                 try:
                     p = found[parent]
-                    box = carry_box(name, spec.boxes[name], p.transform, size, self.config, p.confidence)
-                    check_foreground(name, box, valid, self.config, p.confidence)
+                    box = carry_box(name, spec.boxes[name], p.transform, size, cfg, p.confidence)
+                    check_foreground(name, box, valid, cfg, p.confidence)
                     found[name] = RoiLocation(name, box, p.confidence, f"moves_with:{parent}", p.transform)
                     continue
                 except RelocationError as exc:
-                    failures[name] = exc
+                    attempts.append(exc)
             try:
                 loc = self._by_features(name, spec, reference[name], uv, desc, size)
-                check_foreground(name, loc.box, valid, self.config, loc.confidence)
+                check_foreground(name, loc.box, valid, cfg, loc.confidence)
+                if loc.confidence < cfg.sift_verify_below:
+                    self._verify(loc, spec, template(), size)
                 found[name] = loc
-                failures.pop(name, None)
+                continue
             except RelocationError as exc:
-                if name not in failures or exc.score >= failures[name].score:
-                    failures[name] = exc
-        for name in list(failures):
-            if self.config.template_fallback:
+                attempts.append(exc)
+            if cfg.template_fallback:
                 try:
-                    loc = self._by_template(name, spec, foreground, rgb, valid)
-                    check_foreground(name, loc.box, valid, self.config, loc.confidence)
+                    loc = self._accept_template(name, spec, rgb, template())
+                    check_foreground(name, loc.box, valid, cfg, loc.confidence)
                     found[name] = loc
-                    del failures[name]
+                    continue
                 except RelocationError as exc:
-                    # Report the stronger of the two attempts: it says how close this RoI came.
-                    if exc.score >= failures[name].score:
-                        failures[name] = exc
+                    attempts.append(exc)
+            # Report the strongest attempt (the latest among equals): it says how close this RoI came.
+            failures[name] = max(reversed(attempts), key=lambda e: e.score)
         if failures:
             worst = min(failures.values(), key=lambda e: e.score)
             if len(failures) > 1:
