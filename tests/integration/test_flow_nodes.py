@@ -67,6 +67,9 @@ def test_one_flow_per_frame_with_the_camera_stamps(tmp_path: Path, ros_env: dict
             target.publish(convert.to_ros("geometry_msgs/msg/PoseStamped", sensors.pose_stamped_fields(
                 position + np.array([0.0, 0.0, -0.015]), quaternion, last, "base")))
             participant.spin_until(lambda c=count: len(flows) > c, 60, "the next flow")
+        # The pose of the last frame comes on its own topic and may trail that frame's flow under load.
+        participant.spin_until(lambda: convert.stamp_ns_of(flows[-1]) in {convert.stamp_ns_of(m) for m in poses},
+                               30, "the last frame's pose")
         assert launcher.poll() is None
     finally:
         launcher.stop()
