@@ -9,6 +9,15 @@ third, so a recorded episode is scored exactly as it would have been live.
 A program that fails on a frame (raises, times out, returns NaN) does not stop anything: that
 frame's potential is the last valid one, marked invalid with the error, so the reward stays
 defined and a person can see where the program broke.
+
+The potential of a frame is the median of the program's values on it and the
+``POTENTIAL_MEDIAN_FRAMES - 1`` frames before it (fewer at an episode's start): causal, one frame
+of lag for a step change. Why: re-seeding lost points makes a program over point sets dip or spike
+for a single frame (±0.2 of φ_max on box_open when the fingers close over the handle), PBRS pays
+each such frame twice (down, then up), and a spike across a milestone threshold unlocks that
+milestone's bonus for good. Measured (``bench/rl_sim.py``, box_open, the same learned artifact,
+12k env steps): without the median RLPD reached 16–17/20 by 2k–6k env steps and then collapsed;
+with it (see README Performance for the curve) the critic's TD targets are steadier.
 """
 
 from __future__ import annotations
@@ -16,10 +25,15 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from flora.artifact import RewardArtifact
 from flora.flow.motion_flow import MotionFlow
 from flora.potential import ProgramError
 from flora.shaping import PBRSMS, ShapedStep
+
+POTENTIAL_MEDIAN_FRAMES = 3
+"""Frames (this one and the ones before) whose program values the reported potential is the median of."""
 
 
 @dataclass(frozen=True)
@@ -33,15 +47,20 @@ class PotentialValue:
 class EpisodePotential:
     """φ(o_t, o_0; θ) for the frames of one episode."""
 
-    def __init__(self, artifact: RewardArtifact) -> None:
+    def __init__(self, artifact: RewardArtifact, median_frames: int = POTENTIAL_MEDIAN_FRAMES) -> None:
+        if median_frames < 1:
+            raise ValueError(f"median_frames must be >= 1, got {median_frames}")
         self.artifact = artifact
         self.program = artifact.compile()
         self.theta = dict(artifact.theta)
+        self.median_frames = int(median_frames)
         self._o0: MotionFlow | None = None
+        self._recent: list[float] = []
         self._last = PotentialValue(0.0, 0, valid=False, error="no frame yet")
 
     def start(self, flow0: MotionFlow) -> PotentialValue:
         self._o0 = flow0
+        self._recent = []
         self._last = PotentialValue(0.0, 0, valid=False, error="first frame failed")
         return self(flow0)
 
@@ -53,7 +72,8 @@ class EpisodePotential:
         except ProgramError as exc:
             self._last = PotentialValue(self._last.potential, self._last.stage, valid=False, error=str(exc))
             return self._last
-        self._last = PotentialValue(potential, stage)
+        self._recent = [*self._recent, float(potential)][-self.median_frames:]
+        self._last = PotentialValue(float(np.median(self._recent)), stage)
         return self._last
 
 

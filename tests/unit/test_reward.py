@@ -39,12 +39,20 @@ def approach(steps: int) -> list:
             for t in range(steps)]
 
 
+def raw_potentials(art: RewardArtifact, flows: list) -> list[float]:
+    pot = EpisodePotential(art, median_frames=1)
+    return [pot.start(flows[0]).potential] + [pot(f).potential for f in flows[1:]]
+
+
 def test_scores_match_the_program_and_pbrs_ms_exactly() -> None:
     flows, art = approach(11), artifact(REACH)
     rows = score_episode(art, flows, [False] * 10 + [True])
     assert [r.step for r in rows] == list(range(11))
     potentials = [r.potential for r in rows]
-    assert potentials[0] == pytest.approx(0.0) and potentials[-1] > 0.95
+    raw = raw_potentials(art, flows)
+    # The reported potential is the causal median of the program's last 3 values (flora.reward).
+    assert potentials == pytest.approx([float(np.median(raw[max(0, t - 2):t + 1])) for t in range(11)])
+    assert potentials[0] == pytest.approx(0.0) and raw[-1] > 0.95 and potentials[-1] > 0.85
     assert all(b >= a for a, b in itertools.pairwise(potentials))  # approaching: monotone
     expected = shape_trajectory(art.shaping_config(), potentials, env_rewards=[0.0] * 9 + [1.0], terminal_last=True)
     np.testing.assert_allclose([r.reward for r in rows[1:]], expected["reward"])
@@ -75,3 +83,22 @@ def test_potential_needs_a_first_frame() -> None:
 def test_mismatched_lengths() -> None:
     with pytest.raises(ValueError, match="2 flows but 1 success"):
         score_episode(artifact(REACH), approach(2), [False])
+
+
+def test_a_one_frame_glitch_neither_dips_nor_unlocks_a_milestone() -> None:
+    # Re-seeded points can throw a program's value for one frame; the median keeps it out of the
+    # reward, so no PBRS pair of big rewards and no milestone bonus locked in by a spike.
+    flows, art = approach(11), artifact(REACH)
+    glitchy = list(flows)
+    glitchy[4] = flows[10]  # one frame where the gripper seems to be at the object
+    rows = score_episode(art, glitchy, [False] * 11)
+    raw = raw_potentials(art, glitchy)
+    assert raw[4] > 0.95  # the program itself sees the spike
+    smooth = [r.potential for r in rows]
+    assert max(smooth[:6]) < 0.6 and all(b >= a - 1e-12 for a, b in itertools.pairwise(smooth))
+    assert rows[5].milestone <= 2  # the spike did not unlock milestones 3 and 4
+
+
+def test_median_frames_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="median_frames"):
+        EpisodePotential(artifact(REACH), median_frames=0)
