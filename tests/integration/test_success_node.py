@@ -99,16 +99,17 @@ def test_potential_dwell_declares_success_after_the_final_milestone_holds(tmp_pa
     try:
         chain = Chain(participant)
         at_object = make_flow({"gripper": [0.0, 0.0, 0.1], "object": [0.0, 0.0, 0.1]})
-        # φ climbs to 1.0 at step 8 (REACH on approach(8) then at the object), then stays there.
+        # The program's value climbs to 1.0 at step 8 (REACH on approach(8) then at the object) and stays there;
+        # the reported potential, the median of the last 3 values (flora.reward), gets there at step 9.
         flows = [*approach(8)] + [at_object] * 6
         for step, flow in enumerate(flows):
             chain.frame(flow, 1, step)
         signals = chain.of(1)
         first = next(s.step for s in signals if s.success)
-        assert first == 11, [s.success for s in signals]  # 8 + 0.3 s / 0.1 s per frame
+        assert first == 12, [s.success for s in signals]  # 9 + 0.3 s / 0.1 s per frame
         assert all(s.success for s in signals if s.step >= first)
         participant.spin_until(lambda: any(r.done for r in chain.rewards), 20, "the reward node to end the episode")
-        assert next(r for r in chain.rewards if r.done).step == 11
+        assert next(r for r in chain.rewards if r.done).step == 12
 
         # A touch of the milestone that does not last is no success.
         brief = [*approach(8), at_object, at_object, *approach(8)[2:6]]
