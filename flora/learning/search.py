@@ -41,7 +41,7 @@ the training split, from the inner loop's objective). Why, measured (``bench/rl_
 reach stage scored on ``min_distance(gripper, handle)`` with its goal at 3.5 cm fell from 1/3 to 0.25
 when the closing fingers hid the handle's nearest points (their re-seeded replacements lie farther)
 and stayed there until the lid rose — RLPD learned to hover at the handle, 0/20 at 4k env steps; the
-same program with the goal at 6.5 cm (no setback) gave 17/20. J alone prefers the tighter goal: its
+same program with the goal at 6.5 cm (no setback) gave 17/20 at 4k. J alone prefers the tighter goal: its
 C_pbrs and C_prog count a finished stage's plateau against it, and the fall costs them one frame.
 
 Per-stage scores given to the proposer (over D_demo):
@@ -138,7 +138,7 @@ class SearchConfig:
     """Weight of the reach check's gain in the selection value and the inner loop (0: measured and reported only).
     Measured on box_open (bench/rl_sim.py, 12k env steps): without it the search chose a reach scored on the
     gripper's height alone (gain 1.0) and RLPD learned to descend anywhere (0/20); with 0.5 (and the setback
-    check) it chose min distance gripper–handle (gain 0.03) and RLPD succeeded from 2k env steps on. Costs
+    check) it chose min distance gripper–handle (gain 0.03) and RLPD reached 20/20 at 12k env steps. Costs
     process alignment on some variants (bench/reward_quality.py); the Meta-World figures were measured without it."""
     setback_weight: float = 2.0
     """Weight of the setback check (module docstring) in the selection value and the inner loop (0: reported only)."""
