@@ -189,6 +189,8 @@ class PBRSMS:
         # Ψ(0..K), each prefix summed with fsum so it is the correctly rounded Σ_{k<=m} R̂_k.
         self._psi: tuple[float, ...] = tuple(math.fsum(cfg.bonuses[:m]) for m in range(cfg.num_milestones + 1))
         self._bonuses: tuple[float, ...] = tuple(cfg.bonuses)
+        # (φ, Ψ) parts of the absorbing state's full potential Φ̃_T.
+        self._terminal = (cfg.phi_max, self._psi[-1]) if cfg.terminal_potential == "goal" else (0.0, 0.0)
         self._phi: float | None = None
         self._milestone = 0
         self._done = False
@@ -222,9 +224,7 @@ class PBRSMS:
     @property
     def terminal_full_potential(self) -> float:
         """Φ̃ of the absorbing terminal state: φ_max + Ψ(K) under "goal", 0 under "zero"."""
-        if self.config.terminal_potential == "zero":
-            return 0.0
-        return self.config.phi_max + self._psi[-1]
+        return sum(self._terminal)
 
     @property
     def thresholds(self) -> tuple[float, ...]:
@@ -283,17 +283,10 @@ class PBRSMS:
         gamma = self.config.gamma
         m_t = self._milestone
         m_next = max(m_t, bisect.bisect_right(self._thresholds, phi_next))
-        if terminal and self.config.terminal_potential == "zero":
-            # Φ̃(absorbing) = 0: γ·0 − Φ̃(s_t, m_t), split into its φ and Ψ parts.
-            local = -self._phi
-            global_ = -self._psi[m_t]
-        elif terminal:
-            # Φ̃(absorbing) = φ_max + Ψ(K), split the same way.
-            local = gamma * self.config.phi_max - self._phi
-            global_ = gamma * self._psi[-1] - self._psi[m_t]
-        else:
-            local = gamma * phi_next - self._phi
-            global_ = gamma * self._psi[m_next] - self._psi[m_t]
+        # Into the absorbing state: its Φ̃_T, split into φ and Ψ parts (module docstring); else into s_{t+1}.
+        phi_to, psi_to = self._terminal if terminal else (phi_next, self._psi[m_next])
+        local = gamma * phi_to - self._phi
+        global_ = gamma * psi_to - self._psi[m_t]
         self._phi = phi_next
         self._milestone = m_next
         self._done = bool(terminal)
