@@ -416,10 +416,9 @@ def _actions_format(bag: Path) -> str:
 
 # --- report ---------------------------------------------------------------------------------------------
 def plot(results: Sequence[RunResult], out: Path, title: str) -> Path:
-    import matplotlib
+    from flora.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     colours = {"flora": "tab:green", "sparse": "tab:grey", "dense": "tab:blue"}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
@@ -438,12 +437,7 @@ def plot(results: Sequence[RunResult], out: Path, title: str) -> Path:
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
     axes[0].legend()
-    fig.suptitle(title)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, title)
 
 
 def _result_dict(r: RunResult) -> dict[str, Any]:

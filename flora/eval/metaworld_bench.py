@@ -701,10 +701,9 @@ def shortfalls(avg: dict[str, Any]) -> list[str]:
 
 def plot_curves(task_result: dict[str, Any], models: Sequence[str], path: Path) -> Path:
     """Per variant × model: the per-frame values of one successful, one partial and one random trajectory."""
-    import matplotlib
+    from flora.figures import pyplot, save_figure
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     variants = list(task_result["variants"])
     fig, axes = plt.subplots(len(variants), len(models), figsize=(3.2 * len(models), 2.4 * len(variants)),
@@ -729,12 +728,8 @@ def plot_curves(task_result: dict[str, Any], models: Sequence[str], path: Path) 
                 ax.set_xlabel("frame", fontsize=7)
             if i == 0 and j == 0:
                 ax.legend(fontsize=6)
-    fig.suptitle(f"{task_result['task']}: per-frame reward (success / partial / random)", fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, f"{task_result['task']}: per-frame reward (success / partial / random)",
+                       title_size=9)
 
 
 def _plain(value: Any) -> Any:

@@ -27,10 +27,9 @@ __all__ = ["write_report"]
 def write_report(path: str | Path, artifact: RewardArtifact, spec: TaskSpec, demos: Sequence[Demo],
                  labels: Sequence[np.ndarray], roles: Sequence[str], result: SearchResult | None = None) -> Path:
     """Draw the report (module docstring) to ``path``; ``roles`` says "train"/"val" per demo."""
-    import matplotlib
+    from flora.figures import pyplot, save_figure
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from flora.reward import score_episode
 
@@ -85,12 +84,7 @@ def write_report(path: str | Path, artifact: RewardArtifact, spec: TaskSpec, dem
         text = f"{artifact.program.name}\n{artifact.program.description}"
         axes[-1, 1].text(0.0, 1.0, _wrap(text, 110), va="top", fontsize=7, family="monospace",
                          transform=axes[-1, 1].transAxes)
-    fig.suptitle(f"FLORA reward for {spec.task}", fontsize=11)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, f"FLORA reward for {spec.task}", dpi=90, title_size=11)
 
 
 def _wrap(text: str, width: int) -> str:

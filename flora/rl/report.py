@@ -44,10 +44,9 @@ def success_table(rows: list[dict[str, str]], blocks: int = 5) -> list[tuple[str
 
 
 def plot_run(run_dir: Path, out: Path, title: str, rollouts: int = 3) -> Path:
-    import matplotlib
+    from flora.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     episodes = [r for r in read_csv(run_dir / "episodes.csv") if is_valid(r)]
     steps = read_csv(run_dir / "steps.csv") if (run_dir / "steps.csv").exists() else []
@@ -76,9 +75,4 @@ def plot_run(run_dir: Path, out: Path, title: str, rollouts: int = 3) -> Path:
     axes[1, 1].set_ylabel("shaped reward R'_t")
     if last:
         axes[1, 1].legend()
-    fig.suptitle(title)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, title)
