@@ -326,11 +326,6 @@ class SiftRelocator:
         return fit_box(name, spec.boxes[name], src, dst, size, self.config)
 
     # --- templates -------------------------------------------------------------------------------
-    def _by_template(
-        self, name: str, spec: RoiSpec, foreground: np.ndarray | None, rgb: np.ndarray, valid: np.ndarray | None
-    ) -> RoiLocation:
-        return self._accept_template(name, spec, rgb, self._template_match(name, spec, foreground, rgb, valid))
-
     def _template_match(
         self, name: str, spec: RoiSpec, foreground: np.ndarray | None, rgb: np.ndarray, valid: np.ndarray | None
     ) -> tuple[float, float, np.ndarray | None]:
@@ -477,12 +472,7 @@ class SiftRelocator:
         order = sorted(spec.names, key=lambda n: n in spec.moves_with)
         for name in order:
             attempts: list[RelocationError] = []
-            matches: list[tuple[float, float, np.ndarray | None]] = []  # the template search, run once
-
-            def template(name: str = name, matches: list = matches) -> tuple[float, float, np.ndarray | None]:
-                if not matches:
-                    matches.append(self._template_match(name, spec, foreground, rgb, valid))
-                return matches[0]
+            match: tuple[float, float, np.ndarray | None] | None = None  # the template search, run at most once
 
             parent = spec.moves_with.get(name)
             if parent in found:
@@ -498,14 +488,17 @@ class SiftRelocator:
                 loc = self._by_features(name, spec, reference[name], uv, desc, size)
                 check_foreground(name, loc.box, valid, cfg, loc.confidence)
                 if loc.confidence < cfg.sift_verify_below:
-                    self._verify(loc, spec, template(), size)
+                    match = self._template_match(name, spec, foreground, rgb, valid)
+                    self._verify(loc, spec, match, size)
                 found[name] = loc
                 continue
             except RelocationError as exc:
                 attempts.append(exc)
             if cfg.template_fallback:
                 try:
-                    loc = self._accept_template(name, spec, rgb, template())
+                    if match is None:
+                        match = self._template_match(name, spec, foreground, rgb, valid)
+                    loc = self._accept_template(name, spec, rgb, match)
                     check_foreground(name, loc.box, valid, cfg, loc.confidence)
                     found[name] = loc
                     continue
