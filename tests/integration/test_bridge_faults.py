@@ -222,7 +222,14 @@ def test_franka_ros2_profile_against_a_driver_peer(tmp_path: Path, ros_env: dict
             arm.actions.publish(convert.to_ros("flora_msgs/msg/Action", convert.action_fields(
                 [0.01, 0.0, 0.0], 1.0, 0, 1, step)))
             participant.spin_for(0.15)
-        participant.spin_until(lambda: len(arm.targets) >= 5, 10, "five equilibrium poses")
+        # Five poses ahead of the start (a hold pose sent before the first action does not count), and the
+        # driver peer has followed the last of them (its subscription may lag the recorder's).
+        def ahead() -> list:
+            return [t for t in arm.targets if sensors.pose_from_msg(t)[0][0] > start[0] + 1e-6]
+
+        participant.spin_until(lambda: len(ahead()) >= 5, 10, "five equilibrium poses")
+        last = sensors.pose_from_msg(ahead()[-1])[0]
+        participant.spin_until(lambda: np.allclose(driver["position"], last), 10, "the driver at the last pose")
         moved = driver["position"] - start
         assert 0.035 < moved[0] < 0.0551 and abs(moved[1]) < 1e-6 and abs(moved[2]) < 1e-6, moved
         assert all(m.header.frame_id == "base" for m in arm.targets)
