@@ -221,6 +221,10 @@ def test_franka_ros2_profile_against_a_driver_peer(tmp_path: Path, ros_env: dict
         for step in range(1, 6):
             arm.actions.publish(convert.to_ros("flora_msgs/msg/Action", convert.action_fields(
                 [0.01, 0.0, 0.0], 1.0, 0, 1, step)))
+            # Pace on the peer: the next action goes out once the driver followed this one and its new pose
+            # (broadcast every 20 ms while we spin) had time to reach the bridge, which steps from it.
+            participant.spin_until(lambda s=step: driver["position"][0] >= start[0] + 0.01 * s - 1e-6, 10,
+                                   f"the driver to follow action {step}")
             participant.spin_for(0.15)
         # Five poses ahead of the start (a hold pose sent before the first action does not count), and the
         # driver peer has followed the last of them (its subscription may lag the recorder's).
