@@ -142,8 +142,11 @@ def test_killed_learner_makes_the_arm_hold_within_the_watchdog_time(tmp_path: Pa
             PoseStamped, "/cartesian_impedance_controller/equilibrium_pose",
             lambda m: targets.append((time.monotonic(), sensors.pose_from_msg(m)[0])), 50)
         participant.spin_until(lambda: len(poses) > 5, 60, "the realtime sim")  # realtime: frames keep coming
+        start_x = sensors.pose_from_msg(poses[-1])[0][0]
         streamer = subprocess.Popen([sys.executable, "-c", ACTION_STREAMER, ros_env["ROS_DOMAIN_ID"]], env=ros_env)
-        participant.spin_until(lambda: len(poses) > 5 and _moving(poses) and len(targets) > 2, 60,
+        # Moved from where it stood, not "moving now": under load the arm may reach the workspace face
+        # (10 cm away) before this process looks, and there it rightly stops.
+        participant.spin_until(lambda: _x(poses[-1]) - start_x > 0.01 and len(targets) > 2, 60,
                                "the arm moving under the streamer")
         streamer.send_signal(signal.SIGKILL)
         streamer.wait(timeout=10)
@@ -171,9 +174,8 @@ def test_killed_learner_makes_the_arm_hold_within_the_watchdog_time(tmp_path: Pa
         launcher.stop()
 
 
-def _moving(poses: list) -> bool:
-    recent = [sensors.pose_from_msg(m)[0] for m in poses[-4:]]
-    return len(recent) == 4 and recent[-1][0] - recent[0][0] > 0.01
+def _x(pose) -> float:
+    return float(sensors.pose_from_msg(pose)[0][0])
 
 
 def test_reset_service_and_bad_names(tmp_path: Path, ros_env: dict, participant) -> None:
