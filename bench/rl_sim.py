@@ -23,7 +23,8 @@ transport (messages carry the same numbers between these calls), so a run here l
 ``flora demo`` would, faster and deterministically.
 
 Without ``--artifact`` the bench records 5 scripted demos, makes the task's RoI spec and runs
-``flora learn`` once, cached under ``bench/results/rl_sim_cache/<task>``. With ``--artifact`` (e.g.
+``flora learn`` once, cached under ``bench/results/rl_sim_cache/<task>/seed<seed>`` (the demos and the
+learning seed follow ``--seed``, so each seed has its own). With ``--artifact`` (e.g.
 the default variant's artifact on ``--variant position1``: zero-shot reuse) the demos are the bags
 named in the artifact's provenance when they exist, else the cached/recorded ones.
 
@@ -463,7 +464,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override an RLPDConfig field (repeatable), e.g. --set init_temperature=0.01")
     p.add_argument("--artifact", type=Path, default=None, help="reuse this reward artifact (no recording/learning)")
-    p.add_argument("--cache", type=Path, default=None, help="default bench/results/rl_sim_cache/<task>")
+    p.add_argument("--cache", type=Path, default=None, help="default bench/results/rl_sim_cache/<task>/seed<seed>")
     p.add_argument("--learn-options", default="", help="extra `flora learn` options when learning (quoted string)")
     p.add_argument("--image-size", type=int, default=224, help="camera side in pixels (the graph's 224)")
     p.add_argument("--max-episode-steps", type=int, default=100, help="episode time limit (the learner node's 100)")
@@ -502,7 +503,7 @@ def rl_config(args: argparse.Namespace) -> RLPDConfig:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     started = time.monotonic()
-    cache = args.cache or RESULTS / "rl_sim_cache" / args.task
+    cache = args.cache or RESULTS / "rl_sim_cache" / args.task / f"seed{args.seed}"
     artifact_path, roi_path, bags = prepare(args.task, args.artifact, cache, args.seed,
                                             learn_options=args.learn_options.split())
     artifact = RewardArtifact.load(artifact_path)

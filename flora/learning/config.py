@@ -32,5 +32,7 @@ class LearnConfig:
     reach_check_weight: float = _opt("weight of the reach check (a gripper ending 20 cm beside the first "
                                      "stage's target must not complete it) in the search; 0: reported only",
                                      default=0.5)
+    reach_check_max: float = _opt("the search chooses a candidate whose reach check gain exceeds this only when "
+                                  "none stays within it; 1: no gate", default=0.5)
     setback_weight: float = _opt("weight of the setback check (a demo's potential must not fall and stay below "
                                  "its best) in the search; 0: reported only", default=2.0)

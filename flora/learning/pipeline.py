@@ -113,7 +113,8 @@ def learn(bags: Sequence[str | Path], spec: TaskSpec, config: LearnConfig | None
     proposer = make_proposer(cfg.proposer, spec, train_l, cfg.seed)
     search_cfg = SearchConfig(iterations=cfg.iterations, candidates=cfg.candidates, top_m=cfg.top_m,
                               bo_budget=cfg.bo_budget, gamma=cfg.gamma, seed=cfg.seed,
-                              reach_check_weight=cfg.reach_check_weight, setback_weight=cfg.setback_weight)
+                              reach_check_weight=cfg.reach_check_weight, reach_check_max=cfg.reach_check_max,
+                              setback_weight=cfg.setback_weight)
     result = run_search(proposer, spec, train_l, val_l, search_cfg, progress=progress, log=say)
     timings["search_s"] = time.perf_counter() - t2
     best = result.best

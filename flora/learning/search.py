@@ -30,7 +30,8 @@ share of the real reach's potential gain that this fake reach still earns (worst
 demos, in [0, 1]; reported in the artifact's scores), and ``reach_check_weight × reach_gain`` is
 subtracted from the selection value (and, scaled to the training split, from the inner loop's
 objective, so BO does not loosen a goal until any approach completes the reach). Needs the
-gripper's RoI (``reach_check_roi``; off otherwise).
+gripper's RoI (``reach_check_roi``; off otherwise). The selection also gates on it: a candidate whose
+gain exceeds ``reach_check_max`` (0.5) is chosen only when no candidate stays within it.
 
 Setback check (measured always; in the selection and the inner loop with ``setback_weight`` > 0): on a
 demonstration the potential should not fall and stay fallen. ``setback`` is a demo's largest drop of
@@ -140,6 +141,11 @@ class SearchConfig:
     gripper's height alone (gain 1.0) and RLPD learned to descend anywhere (0/20); with 0.5 (and the setback
     check) it chose min distance gripper–handle (gain 0.03) and RLPD reached 20/20 at 12k env steps. Costs
     process alignment on some variants (bench/reward_quality.py); the Meta-World figures were measured without it."""
+    reach_check_max: float = 0.5
+    """The selection's gate: a candidate whose reach gain exceeds this is chosen only when no candidate stays
+    within it (1: no gate). The weight alone is a trade against J, and J can pay for a gameable reach:
+    measured on box_open seeds 0-4 (bench/rl_sim.py's cache), the weight alone let the search choose a reach
+    scored on the gripper's height (gain 1.0) over every distance-scored reach."""
     setback_weight: float = 2.0
     """Weight of the setback check (module docstring) in the selection value and the inner loop (0: reported only)."""
     setback_window: int = 3
@@ -465,7 +471,7 @@ def run_search(proposer: Proposer, spec: TaskSpec, train: Sequence[LabelledDemo]
             record = _inner_loop(program, it, train, val, config, spec.num_stages,
                                  seed=config.seed * 1000 + it * 100 + n)
             history.append(record)
-            if math.isfinite(record.value) and (best is None or record.value > best.value):
+            if math.isfinite(record.value) and (best is None or _rank(record, config) > _rank(best, config)):
                 best = record
             if best is not None:
                 bar.set_postfix(best=f"{best.value:.3f}", last=f"{record.value:.3f}")
@@ -478,6 +484,16 @@ def run_search(proposer: Proposer, spec: TaskSpec, train: Sequence[LabelledDemo]
         raise SearchError(f"no candidate could be scored ({len(history)} tried): {errors}")
     return SearchResult(best=best, history=history, best_per_iteration=best_per_iteration, proposal_stats=all_stats,
                         seconds=time.perf_counter() - t_start)
+
+
+def passes_reach_gate(record: CandidateRecord, config: SearchConfig) -> bool:
+    """Whether the candidate's reach check stays within ``reach_check_max`` (no check measured: it passes)."""
+    return record.reach_gain is None or record.reach_gain <= config.reach_check_max
+
+
+def _rank(record: CandidateRecord, config: SearchConfig) -> tuple[bool, float]:
+    """The selection order: candidates within the reach gate first, then by selection value."""
+    return passes_reach_gate(record, config), record.value
 
 
 def _top(history: Sequence[CandidateRecord], m: int) -> list[CandidateRecord]:

@@ -177,3 +177,42 @@ def test_the_setback_check_lowers_the_selection_value(splits) -> None:
     assert "setback" in weighted.scored().terms
     with pytest.raises(ValueError, match="setback_window"):
         SearchConfig(setback_window=2)
+
+
+class FixedProposer:
+    """Proposes the same programs every iteration."""
+
+    name = "fixed"
+
+    def __init__(self, programs) -> None:
+        self.programs = programs
+
+    def propose(self, context, k, rng):
+        return list(self.programs), ProposalStats(requested=k, returned=len(self.programs))
+
+
+def test_the_selection_prefers_a_reach_within_the_gate_over_a_higher_value(splits) -> None:
+    train, val = splits
+    # Both programs finish on the same stage; the first reach is scored on the hand's height alone.
+    height_only = PotentialProgram("height_only", (
+        "def potential(o_t, o_0, theta):\n"
+        "    z, z0 = axis_offset(o_t, 'hand', 'block', 'z'), axis_offset(o_0, 'hand', 'block', 'z')\n"
+        "    return progress(z, z0, 0.02), 0\n"))
+    distance = PotentialProgram("distance", (
+        "def potential(o_t, o_0, theta):\n"
+        "    return progress(distance(o_t, 'hand', 'block'), distance(o_0, 'hand', 'block'), 0.02), 0\n"))
+    base = dict(iterations=1, candidates=2, bo_budget=1, bo_initial_points=1, reach_check_offset=0.20,
+                reach_check_roi="hand", reach_check_weight=0.0, invariance_scales=(), invariance_late_start=0.0)
+    ungated = run_search(FixedProposer([height_only, distance]), synthetic.spec(), train, val,
+                         SearchConfig(**base, reach_check_max=1.0), progress=False)
+    by_name = {r.program.name: r for r in ungated.history}
+    assert by_name["height_only"].reach_gain > 0.95 and by_name["distance"].reach_gain < 0.5
+    assert by_name["height_only"].value > by_name["distance"].value  # J alone prefers the gameable reach
+    assert ungated.best.program.name == "height_only"
+    gated = run_search(FixedProposer([height_only, distance]), synthetic.spec(), train, val,
+                       SearchConfig(**base, reach_check_max=0.5), progress=False)
+    assert gated.best.program.name == "distance"
+    # With no candidate within the gate, the best value still wins: the search never comes back empty.
+    alone = run_search(FixedProposer([height_only]), synthetic.spec(), train, val,
+                       SearchConfig(**base, reach_check_max=0.5), progress=False)
+    assert alone.best.program.name == "height_only"
