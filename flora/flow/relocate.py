@@ -20,7 +20,9 @@ order, per RoI:
 3. **Masked template matching.** For objects with too little texture or too repetitive a texture
    for features, normalised cross-correlation of the (lightly blurred) reference patch, object
    pixels only, over the new frame's above-table pixels, at a few scales and turns; the best match
-   must also beat the best match elsewhere by a margin. The correlation is colour-aware: both
+   must also beat the best match elsewhere by a margin (``template_min_score`` 0.8 and
+   ``template_min_margin`` 0.05), or, weaker, stand out: at least ``template_distinct_score`` (0.65)
+   and a margin of ``template_distinct_margin`` (0.3) over every other placement. The correlation is colour-aware: both
    images are centred on the object's mean reference colour (not on each window's own mean), so a
    window of another colour scores low even where its shading pattern is alike, and pixels off the
    table count as missing rather than as black. Turns are tried in the image plane and as turns
@@ -38,6 +40,15 @@ narrower drops more good fits (which then need the template's own score). The ga
 0.8, leaves a margin above the highest wrong fit (0.65); below it a fit may have many outliers or
 too few inliers to trust the count alone. A fit the template contradicts is not overruled by the
 template's say alone: the template result still needs its own score and margin.
+
+Where the "stands out" rule comes from (peg_insert seeds 0-39 default and 0-14 of position1,
+position2, object1 and object2 at 224x224, box_open and bulb_unscrew seeds 0-39 default, against
+segmentation boxes): a 2D template cannot follow an object's 3D look as it yaws, so the right
+match on the peg_insert fixture plateaus at 0.66-0.79 (a finer grid of turns, scales and squashes
+gains at most 0.03) and 5 of 40 default episodes failed to start on it. Every template match
+scoring 0.65-0.8 lay within 1.6 cm of the truth and beat the next placement by 0.30-0.52; every
+match more than 2 cm off (a different peg in object2, 9-20 cm off) scored at most 0.60 with a
+margin of at most 0.23.
 
 When the spec has reference labels (per-object pixels), the RoI's labelled pixels are carried by
 the same transform into the new frame (``RoiLocation.mask``), so seeding can use the object's own
@@ -93,6 +104,10 @@ class RelocationConfig:
     template_fallback: bool = True  # try masked template matching when features fail
     template_min_score: float = 0.8  # normalised cross-correlation a template match needs
     template_min_margin: float = 0.05  # ... and by how much it must beat the best match elsewhere
+    # A weaker match still counts when it stands out: at least this score and this margin over every
+    # other placement (the module docstring says where both come from).
+    template_distinct_score: float = 0.65
+    template_distinct_margin: float = 0.3
     template_scales: tuple[float, ...] = (0.8, 0.9, 1.0, 1.12, 1.25)
     # In-plane turns tried, degrees: every 7.5 degrees up to a quarter turn either way (an object's
     # yaw differs between episodes; a coarser grid leaves the correlation well below its peak).
@@ -417,12 +432,15 @@ class SiftRelocator:
         score, margin, transform = match
         if transform is None:
             raise RelocationError(name, 0.0, "template matching found nothing", cfg.template_min_score)
-        if score < cfg.template_min_score or margin < cfg.template_min_margin:
+        strong = score >= cfg.template_min_score and margin >= cfg.template_min_margin
+        distinct = score >= cfg.template_distinct_score and margin >= cfg.template_distinct_margin
+        if not (strong or distinct):
             raise RelocationError(
                 name,
                 max(score, 0.0),
-                f"best template match {score:.2f} beats the next by "
-                f"{margin:.2f} (need {cfg.template_min_score:.2f} and {cfg.template_min_margin:.2f})",
+                f"best template match {score:.2f} beats the next by {margin:.2f} (need "
+                f"{cfg.template_min_score:.2f} and {cfg.template_min_margin:.2f}, or "
+                f"{cfg.template_distinct_score:.2f} and {cfg.template_distinct_margin:.2f})",
                 cfg.template_min_score,
             )
         new = carry_box(name, spec.boxes[name], transform, (rgb.shape[1], rgb.shape[0]), cfg, score)

@@ -140,3 +140,37 @@ def test_a_confident_sift_fit_is_not_second_guessed() -> None:
     rgb, valid = _scene(MOVED)
     found = _PlantedSift((58.0, 10.0), 0.9).relocate(_spec(), rgb, valid)["peg"]
     assert found.method == "sift" and np.allclose(found.box.center(), [70 + 7 + 8, 40 + 12])
+
+
+@pytest.mark.parametrize("seed", [3, 5])
+def test_peg_insert_fixture_stands_out_where_its_template_cannot_score_high(peg_insert, seed: int) -> None:
+    # The fixture's yaw shows other faces than the reference: its best match scores only ~0.7, but
+    # nothing else in the frame comes within 0.4 of it.
+    from flora.flow.generator import FlowConfig, FlowGenerator
+
+    spec, env, frame = peg_insert
+    obs, masks, truth = frame(seed)
+    k = env.camera_intrinsics()
+    fixture = FlowGenerator(spec, FlowConfig()).relocate(obs["rgb"], obs["depth"], k)["fixture"]
+    cfg = RelocationConfig()
+    assert fixture.method == "template"
+    assert cfg.template_distinct_score <= fixture.confidence < cfg.template_min_score
+    err_px = float(np.linalg.norm(fixture.box.center() - truth["fixture"].center()))
+    err_m = err_px * float(np.median(obs["depth"][masks["fixture"]])) / k.fx
+    assert err_m < 0.02, f"fixture box centre {err_px:.1f} px ({100 * err_m:.1f} cm) from the truth"
+
+
+def test_a_weak_match_counts_only_when_it_stands_out() -> None:
+    # The same block, darker: its correlation with the reference drops below the strong rule.
+    dim = tuple(0.9 * c for c in ORANGE)
+    strict = RelocationConfig(template_distinct_score=1.0)
+    lone, valid = _scene([(70, 40, dim)])
+    with pytest.raises(RelocationError):
+        SiftRelocator(strict).relocate(_spec(), lone, valid)
+    found = SiftRelocator().relocate(_spec(), lone, valid)["peg"]
+    assert found.method == "template" and found.confidence < RelocationConfig().template_min_score
+    assert np.allclose(found.box.center(), [70 + 7, 40 + 12], atol=3.0)  # on the 14x24 block (a smaller scale fits)
+    # Two such blocks: neither stands out, so the weak match does not count.
+    twins, valid = _scene([(70, 40, dim), (20, 60, dim)])
+    with pytest.raises(RelocationError, match="beats the next by"):
+        SiftRelocator().relocate(_spec(), twins, valid)
