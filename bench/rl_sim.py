@@ -26,7 +26,11 @@ Without ``--artifact`` the bench records 5 scripted demos, makes the task's RoI 
 ``flora learn`` once, cached under ``bench/results/rl_sim_cache/<task>/seed<seed>`` (the demos and the
 learning seed follow ``--seed``, so each seed has its own). With ``--artifact`` (e.g.
 the default variant's artifact on ``--variant position1``: zero-shot reuse) the demos are the bags
-named in the artifact's provenance when they exist, else the cached/recorded ones.
+named in the artifact's provenance when they exist, else the cached/recorded ones. The sim's episodes
+are relocated against the default variant's RoI spec; ``--roi-reference variant`` re-references it on
+the trained variant's own first frame (what an operator does for a new camera or object: the
+classical relocator cannot find an object that looks different from the reference), still with the
+same artifact. A run whose flow cannot start on 20 episodes in a row stops and says why.
 
 Run: ``MUJOCO_GL=egl nice -n 5 .venv/bin/python bench/rl_sim.py --task box_open --env-steps 12000``
 (writes ``bench/results/rl_sim_<task>_<variant>.json`` and a PNG next to it).
@@ -71,6 +75,7 @@ RESULTS = ROOT / "bench" / "results"
 REWARDS = ("flora", "sparse", "dense")
 PROPRIO_DIM = 8  # the learner node's: TCP position (3), quaternion x y z w (4), gripper width (1)
 NS_PER_S = 1_000_000_000
+MAX_FAILED_STARTS_IN_A_ROW = 20  # episodes whose flow cannot start before the run stops, naming why
 EVAL_SEED_BASE = 100_000  # evaluation seeds: never used by the demos (0..) or training episodes (seed + e)
 
 
@@ -280,11 +285,17 @@ def train(kind: str, records: Sequence[DemoRecord], artifact: RewardArtifact, ro
     next_eval = args.eval_every if args.eval_every > 0 else args.env_steps + 1
     episode, total, length = 0, 0.0, 0
     reset_ok = False
+    failed_in_a_row = 0
     while learner.env_steps < args.env_steps:
         if not reset_ok:
             reset_ok = sim.reset(args.seed + episode)
             episode += 1
             total, length = 0.0, 0
+            failed_in_a_row = 0 if reset_ok else failed_in_a_row + 1
+            if failed_in_a_row >= MAX_FAILED_STARTS_IN_A_ROW:
+                raise RuntimeError(
+                    f"{args.task}/{args.variant}: the flow could not start on {failed_in_a_row} episodes in a row "
+                    f"(last: {sim.failed_starts[-1][1]}); for another camera or object, try --roi-reference variant")
             continue
         closed = sim.step(learner.act(sim.obs.vector))
         learner.observe(closed.obs, closed.action, closed.reward, closed.next_obs, closed.terminated, closed.truncated)
@@ -409,6 +420,17 @@ def prepare(task: str, artifact_path: Path | None, cache: Path, seed: int, demos
     return artifact_path, roi_spec, bags
 
 
+def variant_roi_spec(task: str, variant: str, cache: Path) -> Path:
+    """The task's RoI spec re-referenced on ``variant``'s seed-0 frame (``flora roi from-sim --variant``), cached."""
+    from flora.cli import main as flora
+
+    path = cache / f"{task}.{variant}.roi.yaml"
+    if not path.is_file() and flora(["roi", "from-sim", "--task", task, "--variant", variant,
+                                     "--out", str(path)]) != 0:
+        raise RuntimeError(f"flora roi from-sim failed for {task}/{variant}")
+    return path
+
+
 def _actions_format(bag: Path) -> str:
     from flora.bags import BagReader
 
@@ -465,6 +487,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="override an RLPDConfig field (repeatable), e.g. --set init_temperature=0.01")
     p.add_argument("--artifact", type=Path, default=None, help="reuse this reward artifact (no recording/learning)")
     p.add_argument("--cache", type=Path, default=None, help="default bench/results/rl_sim_cache/<task>/seed<seed>")
+    p.add_argument("--roi-reference", choices=("default", "variant"), default="default",
+                   help="reference frame of the RoI spec the sim's episodes are relocated against: the default "
+                        "variant's (the demos', default) or the trained variant's own seed-0 frame, as an operator "
+                        "would re-annotate the boxes for a new camera or object; the reward artifact is reused as is")
     p.add_argument("--learn-options", default="", help="extra `flora learn` options when learning (quoted string)")
     p.add_argument("--image-size", type=int, default=224, help="camera side in pixels (the graph's 224)")
     p.add_argument("--max-episode-steps", type=int, default=100, help="episode time limit (the learner node's 100)")
@@ -516,6 +542,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"rl_sim: {args.task}/{args.variant}, artifact {artifact_path}, {len(records)} demos "
           f"({sum(len(r.actions) for r in records)} transitions), UTD {config.utd_ratio}, batch {config.batch_size}, "
           f"{config.num_critics} critics, rewards {', '.join(args.rewards)}", flush=True)
+    if args.roi_reference == "variant" and args.variant != "default":
+        roi_path = variant_roi_spec(args.task, args.variant, cache)
     roi_spec = RoiSpec.load(roi_path)
     out = args.out or RESULTS / f"rl_sim_{args.task}_{args.variant}.json"
     header = {
@@ -523,7 +551,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seed": args.seed, "eval_seeds": [EVAL_SEED_BASE + args.seed * 1000 + i for i in range(args.eval_episodes)],
         "curve_episodes": args.curve_episodes or args.eval_episodes, "eval_every": args.eval_every,
         "artifact": str(artifact_path), "roi_spec": str(roi_path), "demo_bags": [str(b) for b in bags],
-        "rl_config": config.to_dict(), "image_size": args.image_size, "max_episode_steps": args.max_episode_steps,
+        "roi_reference": args.roi_reference, "rl_config": config.to_dict(), "image_size": args.image_size,
+        "max_episode_steps": args.max_episode_steps,
         "dense_reward": "PBRS-MS with the artifact's shaping over phi = ground-truth progress * phi_max, + success",
         "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
     }

@@ -123,3 +123,18 @@ def test_a_demo_whose_flow_fails_is_skipped(setup: dict, caplog: pytest.LogCaptu
     assert "broken.mcap" in caplog.text
     with pytest.raises(ValueError, match="none of the 1 demo bags"):
         read_demo_bags([broken], *args)
+
+
+def test_a_run_whose_flow_never_starts_stops_and_says_why(setup: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    bench = setup["bench"]
+    monkeypatch.setattr(bench, "MAX_FAILED_STARTS_IN_A_ROW", 2)
+    spec = RoiSpec.load(setup["roi"])
+    # A reference no frame of the task resembles (colours inverted): every episode's relocation fails.
+    unlike = dataclasses.replace(spec, reference_image=255 - np.asarray(spec.reference_image))
+    args = argparse.Namespace(task="box_open", variant="default", env_steps=10, eval_every=0, eval_episodes=1,
+                              curve_episodes=1, seed=0, image_size=224, max_episode_steps=5, quiet=True)
+    config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, batch_size=16, learning_starts=8, seed=0)
+    with pytest.raises(RuntimeError, match=r"could not start on 2 episodes in a row .*RelocationError"):
+        bench.train("sparse", setup["records"], setup["artifact"], unlike, args, config)
