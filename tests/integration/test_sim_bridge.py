@@ -5,6 +5,7 @@ The test process plays the learner: it publishes flora_msgs/Action and watches t
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -41,9 +42,11 @@ class Learner:
     def __init__(self, participant: TestParticipant) -> None:
         from flora_msgs.msg import Action
         from geometry_msgs.msg import PoseStamped
+        from std_msgs.msg import String
 
         self.p = participant
         self.poses = participant.record(PoseStamped, "/franka_robot_state_broadcaster/current_pose")
+        self.status = participant.record(String, "/flora/bridge/status")
         self.actions = participant.publisher(Action, "/flora/action")
         self.step = 0
 
@@ -59,6 +62,13 @@ class Learner:
         reply = self.p.call(ResetEpisode, "/flora/reset_episode", ResetEpisode.Request(seed=seed))
         assert reply.ok, reply.message
         self.p.spin_until(lambda: bool(self.poses), 20, "the first frame of the episode")
+        # The bridge drops actions until it has a measured pose, and its subscription may match after
+        # ours: in lockstep a dropped first action would leave the sim waiting for ever.
+        self.p.spin_until(lambda: bool(self.status) and self.bridge_state() != "waiting_for_driver", 20,
+                          "the bridge to have the arm's pose")
+
+    def bridge_state(self) -> str:
+        return json.loads(self.status[-1].data)["state"]
 
     def position(self) -> np.ndarray:
         return sensors.pose_from_msg(self.poses[-1])[0]
