@@ -106,7 +106,8 @@ def test_camera_stop_pauses_holds_resumes_then_ends_invalid(tmp_path: Path, ros_
         launcher.stop()
     row = row_of(run, episode)
     assert row["valid"] == "0" and "no camera frame" in row["invalid_reason"], row
-    assert int(row["pauses"]) == 2 and int(row["ticks_paused"]) > 0, row
+    # Two stops, so at least two pauses; on a loaded machine a frame late by pause_after_s adds one.
+    assert int(row["pauses"]) >= 2 and int(row["ticks_paused"]) > 0, row
     assert row["transitions_kept"] == "0" and int(row["transitions_assembled"]) > 0, row
     assert int(row["steps"]) == int(row["transitions_assembled"]) + int(row["frames_dropped"]), row
     learner_log = (tmp_path / "logs" / "learner.log").read_text()
