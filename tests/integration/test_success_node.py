@@ -7,6 +7,7 @@ episode on it.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pytest
@@ -44,7 +45,15 @@ class Chain:
                                and node.count_subscribers("/flora/potential") >= 2
                                and node.count_subscribers("/flora/success") >= 2
                                and node.count_publishers("/flora/reward") >= 1, 60, "the potential, success, reward")
-        participant.spin_for(0.3)
+        # Seen is not yet matched back: a frame sent now may be lost. A warm-up episode 0, resent until
+        # the success node answers it, proves the whole chain is listening before the tests' episodes.
+        warm = make_flow({"gripper": [0.3, 0.0, 0.1], "object": [0.0, 0.0, 0.1]})
+        stamp = 1 * STEP_NS
+        deadline = time.monotonic() + 30
+        while not any(convert.stamp_ns_of(s) == stamp for s in self.successes):
+            assert time.monotonic() < deadline, "the chain never answered a warm-up frame"
+            self.flows.publish(convert.to_ros("flora_msgs/msg/FlowState", convert.flow_state_fields(warm, stamp, 0, 0)))
+            participant.spin_for(0.5)
 
     def frame(self, flow, episode: int, step: int) -> int:
         stamp = episode * 10 * NS_PER_S + step * STEP_NS
