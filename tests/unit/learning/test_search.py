@@ -42,6 +42,17 @@ class RecordingProposer:
         return self.inner.propose(context, k, rng)
 
 
+# Two first stages of the synthetic task: one scored on the hand's height above the block alone (a
+# gripper descending beside the block completes it), one on the hand's distance to the block.
+HEIGHT_ONLY = PotentialProgram("height_only", (
+    "def potential(o_t, o_0, theta):\n"
+    "    z, z0 = axis_offset(o_t, 'hand', 'block', 'z'), axis_offset(o_0, 'hand', 'block', 'z')\n"
+    "    return progress(z, z0, 0.02), 0\n"))
+DISTANCE = PotentialProgram("distance", (
+    "def potential(o_t, o_0, theta):\n"
+    "    return progress(distance(o_t, 'hand', 'block'), distance(o_0, 'hand', 'block'), 0.02), 0\n"))
+
+
 @pytest.fixture(scope="module")
 def splits() -> tuple[list[LabelledDemo], list[LabelledDemo]]:
     spec = synthetic.spec()
@@ -133,17 +144,10 @@ def test_invariance_copies_scale_the_scene_and_start_late(splits) -> None:
 def test_the_reach_check_catches_a_reach_that_only_measures_height(splits) -> None:
     train, val = splits
     demos = [*train, *val]
-    height_only = PotentialProgram("height_only", (
-        "def potential(o_t, o_0, theta):\n"
-        "    z, z0 = axis_offset(o_t, 'hand', 'block', 'z'), axis_offset(o_0, 'hand', 'block', 'z')\n"
-        "    return progress(z, z0, 0.02), 0\n"))
-    distance = PotentialProgram("distance", (
-        "def potential(o_t, o_0, theta):\n"
-        "    return progress(distance(o_t, 'hand', 'block'), distance(o_0, 'hand', 'block'), 0.02), 0\n"))
-    gains = {p.name: reach_gain(compile_program(p), {}, demos, 0.10, "hand") for p in (height_only, distance)}
+    gains = {p.name: reach_gain(compile_program(p), {}, demos, 0.10, "hand") for p in (HEIGHT_ONLY, DISTANCE)}
     assert gains["height_only"] > 0.95  # descending beside the block earns the whole reach
     assert gains["distance"] < 0.75  # ending 10 cm beside a block it came 27 cm to: ~2/3 of the gain
-    assert reach_gain(compile_program(distance), {}, demos, 0.10, "gripper") is None  # no such RoI: no check
+    assert reach_gain(compile_program(DISTANCE), {}, demos, 0.10, "gripper") is None  # no such RoI: no check
 
 
 def test_setback_is_a_fall_that_lasts_not_a_glitch() -> None:
@@ -193,26 +197,18 @@ class FixedProposer:
 
 def test_the_selection_prefers_a_reach_within_the_gate_over_a_higher_value(splits) -> None:
     train, val = splits
-    # Both programs finish on the same stage; the first reach is scored on the hand's height alone.
-    height_only = PotentialProgram("height_only", (
-        "def potential(o_t, o_0, theta):\n"
-        "    z, z0 = axis_offset(o_t, 'hand', 'block', 'z'), axis_offset(o_0, 'hand', 'block', 'z')\n"
-        "    return progress(z, z0, 0.02), 0\n"))
-    distance = PotentialProgram("distance", (
-        "def potential(o_t, o_0, theta):\n"
-        "    return progress(distance(o_t, 'hand', 'block'), distance(o_0, 'hand', 'block'), 0.02), 0\n"))
     base = dict(iterations=1, candidates=2, bo_budget=1, bo_initial_points=1, reach_check_offset=0.20,
                 reach_check_roi="hand", reach_check_weight=0.0, invariance_scales=(), invariance_late_start=0.0)
-    ungated = run_search(FixedProposer([height_only, distance]), synthetic.spec(), train, val,
+    ungated = run_search(FixedProposer([HEIGHT_ONLY, DISTANCE]), synthetic.spec(), train, val,
                          SearchConfig(**base, reach_check_max=1.0), progress=False)
     by_name = {r.program.name: r for r in ungated.history}
     assert by_name["height_only"].reach_gain > 0.95 and by_name["distance"].reach_gain < 0.5
     assert by_name["height_only"].value > by_name["distance"].value  # J alone prefers the gameable reach
     assert ungated.best.program.name == "height_only"
-    gated = run_search(FixedProposer([height_only, distance]), synthetic.spec(), train, val,
+    gated = run_search(FixedProposer([HEIGHT_ONLY, DISTANCE]), synthetic.spec(), train, val,
                        SearchConfig(**base, reach_check_max=0.5), progress=False)
     assert gated.best.program.name == "distance"
     # With no candidate within the gate, the best value still wins: the search never comes back empty.
-    alone = run_search(FixedProposer([height_only]), synthetic.spec(), train, val,
+    alone = run_search(FixedProposer([HEIGHT_ONLY]), synthetic.spec(), train, val,
                        SearchConfig(**base, reach_check_max=0.5), progress=False)
     assert alone.best.program.name == "height_only"
