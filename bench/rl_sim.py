@@ -386,10 +386,8 @@ def prepare(task: str, artifact_path: Path | None, cache: Path, seed: int, demos
     from flora.cli import main as flora
 
     cache.mkdir(parents=True, exist_ok=True)
-    roi_spec = cache / f"{task}.roi.yaml"
     # The default variant's reference frame, as `flora demo` makes it (variants reuse it: zero-shot).
-    if not roi_spec.is_file() and flora(["roi", "from-sim", "--task", task, "--out", str(roi_spec)]) != 0:
-        raise RuntimeError(f"flora roi from-sim failed for {task}")
+    roi_spec = cached_roi_spec(task, "default", cache)
     bags: list[Path] = []
     if artifact_path is not None:
         named = [Path(b) for b in RewardArtifact.load(artifact_path).provenance.get("bags", [])]
@@ -420,11 +418,11 @@ def prepare(task: str, artifact_path: Path | None, cache: Path, seed: int, demos
     return artifact_path, roi_spec, bags
 
 
-def variant_roi_spec(task: str, variant: str, cache: Path) -> Path:
-    """The task's RoI spec re-referenced on ``variant``'s seed-0 frame (``flora roi from-sim --variant``), cached."""
+def cached_roi_spec(task: str, variant: str, cache: Path) -> Path:
+    """The task's RoI spec referenced on ``variant``'s seed-0 frame (``flora roi from-sim``), made once in ``cache``."""
     from flora.cli import main as flora
 
-    path = cache / f"{task}.{variant}.roi.yaml"
+    path = cache / (f"{task}.roi.yaml" if variant == "default" else f"{task}.{variant}.roi.yaml")
     if not path.is_file() and flora(["roi", "from-sim", "--task", task, "--variant", variant,
                                      "--out", str(path)]) != 0:
         raise RuntimeError(f"flora roi from-sim failed for {task}/{variant}")
@@ -543,7 +541,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"({sum(len(r.actions) for r in records)} transitions), UTD {config.utd_ratio}, batch {config.batch_size}, "
           f"{config.num_critics} critics, rewards {', '.join(args.rewards)}", flush=True)
     if args.roi_reference == "variant" and args.variant != "default":
-        roi_path = variant_roi_spec(args.task, args.variant, cache)
+        roi_path = cached_roi_spec(args.task, args.variant, cache)
     roi_spec = RoiSpec.load(roi_path)
     out = args.out or RESULTS / f"rl_sim_{args.task}_{args.variant}.json"
     header = {
