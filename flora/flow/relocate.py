@@ -45,7 +45,7 @@ Where the "stands out" rule comes from (peg_insert seeds 0-39 default and 0-14 o
 position2, object1 and object2 at 224x224, box_open and bulb_unscrew seeds 0-39 default, against
 segmentation boxes): a 2D template cannot follow an object's 3D look as it yaws, so the right
 match on the peg_insert fixture plateaus at 0.66-0.79 (a finer grid of turns, scales and squashes
-gains at most 0.03) and 5 of 40 default episodes failed to start on it. Every template match
+gains at most 0.03) and 9 of 40 default episodes failed to start on it. Every template match
 scoring 0.65-0.8 lay within 1.6 cm of the truth and beat the next placement by 0.30-0.52; every
 match more than 2 cm off (a different peg in object2, 9-20 cm off) scored at most 0.60 with a
 margin of at most 0.23.
