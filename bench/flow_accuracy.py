@@ -55,6 +55,7 @@ from flora.sim import TASKS, VARIANTS, make_env
 from flora.sim.scripted import make_policy
 
 STEP_NS = 100_000_000  # 10 Hz control
+FINGER_BODIES = ("panda0_leftfinger", "panda0_rightfinger")  # the gripper RoI's part that touches things
 
 
 def _pixels(geom_map: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -125,9 +126,18 @@ def run_episode(
         # Bodies each RoI is made of: a tracked point on any other body has left its RoI.
         definition = task_rois(task).rois
         roi_bodies = {n: set(env.model.geom_bodyid[roi_geom_ids(env.model, definition[n])].tolist()) for n in names}
+        fingers = [env.model.body(b).id for b in FINGER_BODIES]
+        gripper = roi_of == names.index("gripper")
 
         def record(flow) -> None:
             est = gen.point_camera_xyz
+            # Where the gripper's visible points are now (the body under their pixel): truth follows a
+            # point's body from when it was seeded, so a point sliding from a finger onto the wrist
+            # (one rigid RoI to the gates) shows here and nowhere else.
+            on = gripper & flow.visible
+            geom = _pixels(seg.render(env.data), gen.point_pixels[on])
+            body_now = np.where(geom >= 0, env.model.geom_bodyid[np.maximum(geom, 0)], -1)
+            finger_share = float(np.isin(body_now, fingers).mean()) if on.any() else None
             true_cam = (truth.positions(env.data) - trans) @ rot
             true_ideal = (true_cam @ rot.T + trans) @ ideal_inv[:3, :3].T + ideal_inv[:3, 3]
             summ = roi_summaries(flow, config.min_visible)
@@ -158,6 +168,7 @@ def run_episode(
                     "ideal_centroid": ideal.centroid.tolist(),
                     "ideal_centre": ideal.centre.tolist(),
                 }
+            row["gripper"]["finger_share"] = finger_share
             frames.append(row)
 
         record(flow)
@@ -214,6 +225,14 @@ def summarise_errors(episodes: list[dict[str, Any]]) -> dict[str, Any]:
             "frames": total,
         }
     return out
+
+
+def finger_share(episodes: list[dict[str, Any]]) -> dict[str, float]:
+    """Mean share of the gripper's visible points on its fingers in the first and the last frame."""
+    return {
+        when: float(np.mean([e["frames"][i]["gripper"]["finger_share"] or 0.0 for e in episodes]))
+        for when, i in (("first", 0), ("last", -1))
+    }
 
 
 def _series(frames: list[dict[str, Any]], name: str, key: str) -> np.ndarray:
@@ -297,6 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         for variant, eps in per_variant.items():
             table[variant] = {
                 "errors": summarise_errors(eps),
+                "finger_share": finger_share(eps),
                 "relocation_used": [e["relocation"]["used"] for e in eps],
                 "relocation": [e["relocation"] for e in eps],
                 "frame_error": [e["frame_error"] for e in eps],
@@ -331,9 +351,10 @@ def _print_task(task: str, table: dict[str, Any], invariance: dict[str, Any]) ->
     names = list(next(iter(table.values()))["errors"])
     print(
         f"\n== {task}: RoI-centroid error vs truth, cm: median (p90) [share of visible points on the RoI's "
-        "own bodies]; relocation used per seed; canonical frame error (origin, yaw) per seed"
+        "own bodies]; share of the gripper's visible points on its fingers, first -> last frame; relocation "
+        "used per seed; canonical frame error (origin, yaw) per seed"
     )
-    print(f"{'variant':<10}" + "".join(f"{n:>23}" for n in names) + "   relocation")
+    print(f"{'variant':<10}" + "".join(f"{n:>23}" for n in names) + "    fingers   relocation")
     for variant, row in table.items():
         cells = "".join(
             f"{_fmt(row['errors'][n]['median_cm'])} ({_fmt(row['errors'][n]['p90_cm'], 5)}) "
@@ -341,7 +362,9 @@ def _print_task(task: str, table: dict[str, Any], invariance: dict[str, Any]) ->
             for n in names
         )
         frame = "  ".join(f"{f['origin_cm']:.1f}cm/{f['yaw_deg']:.1f}°" for f in row["frame_error"])
-        print(f"{variant:<10}{cells} {','.join(row['relocation_used'])}  frame err {frame}")
+        share = row["finger_share"]
+        print(f"{variant:<10}{cells} {share['first']:.2f}->{share['last']:.2f}  {','.join(row['relocation_used'])}"
+              f"  frame err {frame}")
     for variant, comps in invariance.items():
         keys = [k for k in comps[0] if k != "steps_compared"]
         print(
