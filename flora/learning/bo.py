@@ -36,10 +36,14 @@ class BOConfig:
     raw_samples: int = 128
     """Random candidates the restarts are chosen from."""
     seed: int = 0
+    threads: int = 1
+    """torch threads while BO runs. A GP on a few dozen points is all per-call overhead: one
+    thread ran a 16-evaluation, 6-dimensional search 1.7x faster than torch's default two here,
+    with another process busy (``bench/bo_speed.py``), and gives the same θ."""
 
     def __post_init__(self) -> None:
-        if self.budget < 1 or self.initial_points < 1:
-            raise ValueError("budget and initial_points must be at least 1")
+        if self.budget < 1 or self.initial_points < 1 or self.threads < 1:
+            raise ValueError("budget, initial_points and threads must be at least 1")
         if not (math.isfinite(self.beta) and self.beta >= 0):
             raise ValueError(f"beta must be a finite number >= 0, got {self.beta}")
 
@@ -66,6 +70,21 @@ def maximize_ucb(
 ) -> BOResult:
     """Maximise ``objective`` over the box [low, high] with GP-UCB; returns every evaluation."""
     import torch
+
+    config = config or BOConfig()
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    try:
+        return _maximize_ucb(objective, low, high, x0, config)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _maximize_ucb(
+    objective: Callable[[np.ndarray], float], low: np.ndarray, high: np.ndarray, x0: np.ndarray | None,
+    config: BOConfig,
+) -> BOResult:
+    import torch
     from botorch.acquisition import UpperConfidenceBound
     from botorch.fit import fit_gpytorch_mll
     from botorch.models import SingleTaskGP
@@ -74,7 +93,6 @@ def maximize_ucb(
     from botorch.utils.sampling import manual_seed
     from gpytorch.mlls import ExactMarginalLogLikelihood
 
-    config = config or BOConfig()
     low, high = np.asarray(low, dtype=float).reshape(-1), np.asarray(high, dtype=float).reshape(-1)
     if low.shape != high.shape or np.any(high < low):
         raise ValueError(f"bad bounds: low {low}, high {high}")

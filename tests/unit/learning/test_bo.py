@@ -60,7 +60,7 @@ def test_no_parameters_means_one_evaluation() -> None:
     assert result.evaluations == 1 and result.best_value == 1.5
 
 
-@pytest.mark.parametrize("kwargs", [{"budget": 0}, {"beta": -1.0}, {"beta": math.inf}])
+@pytest.mark.parametrize("kwargs", [{"budget": 0}, {"beta": -1.0}, {"beta": math.inf}, {"threads": 0}])
 def test_bad_config(kwargs: dict) -> None:
     with pytest.raises(ValueError):
         BOConfig(**kwargs)
@@ -84,3 +84,25 @@ def test_a_warm_start_outside_the_box_is_clipped_into_it() -> None:
     result = maximize_ucb(lambda x: -float(x[0]), np.array([0.0]), np.array([1.0]), np.array([3.0]),
                           BOConfig(budget=1))
     assert result.xs[0][0] == 1.0
+
+
+def test_the_search_runs_on_its_own_thread_count_and_gives_the_callers_back() -> None:
+    import torch
+
+    seen: list[int] = []
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        def watched(x: np.ndarray) -> float:
+            seen.append(torch.get_num_threads())
+            if x[0] < -0.8:
+                raise RuntimeError("program raised")  # a failing evaluation must not leak the setting either
+            return -float(x[0] ** 2)
+
+        runs = [maximize_ucb(watched, np.array([-1.0]), np.array([1.0]), np.array([0.5]),
+                             BOConfig(budget=5, seed=3, threads=t, **FAST)) for t in (1, 2)]
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert set(seen[:5]) == {1} and set(seen[5:]) == {2}
+    assert all(r.failures and r.evaluations == 5 for r in runs)
