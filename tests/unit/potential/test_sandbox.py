@@ -428,7 +428,9 @@ def test_deep_recursion_is_stopped(frames) -> None:
     ],
 )
 def test_single_step_blowups_are_refused(frames, code: str, match: str) -> None:
-    rejects(body(code + "\nreturn 0.0, 0"), frames, match)
+    # A generous time bound: the limit each case checks must be what stops it, however loaded the
+    # machine (at 50 ms, the time bound fired first on the allocation loop under load).
+    rejects(body(code + "\nreturn 0.0, 0"), frames, match, time_limit_s=5.0)
 
 
 def test_top_level_constants_are_frozen(frames) -> None:
