@@ -58,6 +58,12 @@ STEP_NS = 100_000_000  # 10 Hz control
 FINGER_BODIES = ("panda0_leftfinger", "panda0_rightfinger")  # the gripper RoI's part that touches things
 
 
+def fingertip_midpoint(env) -> np.ndarray:
+    """World position halfway between the two fingertips (what the flow's tool point estimates)."""
+    m, d = env.model, env.data
+    return np.mean([d.site_xpos[m.site(f"{b}_tip").id] for b in FINGER_BODIES], axis=0)
+
+
 def _pixels(geom_map: np.ndarray, uv: np.ndarray) -> np.ndarray:
     h, w = geom_map.shape
     return geom_map[np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)]
@@ -109,6 +115,12 @@ def run_episode(
             _pixels(seg.render(env.data), gen.point_pixels),
             env.data,
         )
+        tool = gen.tool_point_index
+        if tool is not None:
+            # The tool point stands for the fingertips' midpoint, which rides on the hand.
+            hand = env.model.body("panda0_link7").id
+            hand_geom = int(np.flatnonzero(env.model.geom_bodyid == hand)[0])
+            truth.attach(np.array([tool]), fingertip_midpoint(env)[None], np.array([hand_geom]), env.data)
         frames: list[dict[str, Any]] = []
         step_seconds = []
         canonical = gen.canonical_frame
@@ -128,6 +140,8 @@ def run_episode(
         roi_bodies = {n: set(env.model.geom_bodyid[roi_geom_ids(env.model, definition[n])].tolist()) for n in names}
         fingers = [env.model.body(b).id for b in FINGER_BODIES]
         gripper = roi_of == names.index("gripper")
+        if tool is not None:
+            gripper[tool] = False  # the finger share counts tracked points only
 
         def record(flow) -> None:
             est = gen.point_camera_xyz
@@ -169,6 +183,9 @@ def run_episode(
                     "ideal_centre": ideal.centre.tolist(),
                 }
             row["gripper"]["finger_share"] = finger_share
+            row["gripper"]["tool_error"] = (
+                None if tool is None or not flow.visible[tool] else float(np.linalg.norm(est[tool] - true_cam[tool]))
+            )
             frames.append(row)
 
         record(flow)
@@ -225,6 +242,14 @@ def summarise_errors(episodes: list[dict[str, Any]]) -> dict[str, Any]:
             "frames": total,
         }
     return out
+
+
+def tool_error(episodes: list[dict[str, Any]]) -> dict[str, float | None]:
+    """Median and p90 distance (cm) of the tool point from the true fingertip midpoint, over all frames."""
+    errs = [f["gripper"]["tool_error"] for e in episodes for f in e["frames"] if f["gripper"]["tool_error"] is not None]
+    if not errs:
+        return {"median_cm": None, "p90_cm": None}
+    return {"median_cm": 100 * float(np.median(errs)), "p90_cm": 100 * float(np.percentile(errs, 90))}
 
 
 def finger_share(episodes: list[dict[str, Any]]) -> dict[str, float]:
@@ -317,6 +342,7 @@ def main(argv: list[str] | None = None) -> int:
             table[variant] = {
                 "errors": summarise_errors(eps),
                 "finger_share": finger_share(eps),
+                "tool_error": tool_error(eps),
                 "relocation_used": [e["relocation"]["used"] for e in eps],
                 "relocation": [e["relocation"] for e in eps],
                 "frame_error": [e["frame_error"] for e in eps],
@@ -351,10 +377,11 @@ def _print_task(task: str, table: dict[str, Any], invariance: dict[str, Any]) ->
     names = list(next(iter(table.values()))["errors"])
     print(
         f"\n== {task}: RoI-centroid error vs truth, cm: median (p90) [share of visible points on the RoI's "
-        "own bodies]; share of the gripper's visible points on its fingers, first -> last frame; relocation "
-        "used per seed; canonical frame error (origin, yaw) per seed"
+        "own bodies]; share of the gripper's tracked points on its fingers, first -> last frame; the tool "
+        "point's distance from the true fingertip midpoint, median (p90); relocation used per seed; canonical "
+        "frame error (origin, yaw) per seed"
     )
-    print(f"{'variant':<10}" + "".join(f"{n:>23}" for n in names) + "    fingers   relocation")
+    print(f"{'variant':<10}" + "".join(f"{n:>23}" for n in names) + "    fingers      tool point   relocation")
     for variant, row in table.items():
         cells = "".join(
             f"{_fmt(row['errors'][n]['median_cm'])} ({_fmt(row['errors'][n]['p90_cm'], 5)}) "
@@ -362,9 +389,9 @@ def _print_task(task: str, table: dict[str, Any], invariance: dict[str, Any]) ->
             for n in names
         )
         frame = "  ".join(f"{f['origin_cm']:.1f}cm/{f['yaw_deg']:.1f}°" for f in row["frame_error"])
-        share = row["finger_share"]
-        print(f"{variant:<10}{cells} {share['first']:.2f}->{share['last']:.2f}  {','.join(row['relocation_used'])}"
-              f"  frame err {frame}")
+        share, tip = row["finger_share"], row["tool_error"]
+        print(f"{variant:<10}{cells} {share['first']:.2f}->{share['last']:.2f}  {_fmt(tip['median_cm'], 5)} "
+              f"({_fmt(tip['p90_cm'], 5)})  {','.join(row['relocation_used'])}  frame err {frame}")
     for variant, comps in invariance.items():
         keys = [k for k in comps[0] if k != "steps_compared"]
         print(

@@ -16,6 +16,10 @@ canonical frame, with one fixed number of points per RoI for the whole episode. 
 the colour image with the table blanked out (``suppress_table``): the table is static and known
 from t = 0, and without its texture an LK window on an object's outline follows the object.
 
+The RoI named ``tool_roi`` (the gripper) gets one more point after its tracked ones: its tip,
+found at t = 0 and carried by the RoI's translation (:mod:`flora.flow.tool_point`), because LK
+cannot hold a point on a finger a few pixels wide; ``tool_point_index`` says where it is.
+
 Per point, ``visible`` is True when the point was tracked in this frame with a depth reading and
 passed the gates. A point that is not visible keeps its last known position (never a made-up
 one), so an occluded or lost RoI keeps its last known place and says so (``roi_summaries``).
@@ -45,11 +49,12 @@ import cv2
 import numpy as np
 from scipy.ndimage import maximum_filter
 
-from flora.flow.camera import CameraIntrinsics, clean_depth, lift, lift_image
+from flora.flow.camera import CameraIntrinsics, clean_depth, lift, lift_image, project
 from flora.flow.canonical import CanonicalFrame, Plane, build_frame, fit_plane
 from flora.flow.motion_flow import MotionFlow
 from flora.flow.relocate import Relocator, RoiLocation, SiftRelocator, check_rgb
 from flora.flow.roi import Box, RoiSpec, pixel_owner
+from flora.flow.tool_point import ToolPoint
 from flora.flow.tracker import LKTracker, PointTracker, RgbdFrame, TrackState
 
 
@@ -59,6 +64,11 @@ class FlowError(RuntimeError):
 
 class StaleFrameError(FlowError):
     """A frame whose stamp is not later than the last processed one; it was ignored."""
+
+
+GENERATOR_VERSION = 2
+"""Bumped when the generator's output changes for the same input and config (2: the tool point),
+so caches of its flows (:mod:`flora.eval.flow_cache`) know theirs are stale."""
 
 
 @dataclass(frozen=True)
@@ -96,6 +106,11 @@ class FlowConfig:
     reseed_after: int = 2  # frames a point may stay lost before it is re-seeded
     reseed_box_margin: float = 4.0  # pixels around the visible points' box searched for new seeds
     reseed_exclusion_px: int = 3  # new seeds stay this far (pixels) from other RoIs' visible points
+    # The tool point (flora.flow.tool_point): the flow adds the tip of this RoI — a gripper's
+    # fingertips, which LK cannot follow on its own — carried by the RoI's translation; the tip at
+    # t = 0 is the mean of its lowest surface, ``tool_band`` metres thick ("": no tool point).
+    tool_roi: str = "gripper"
+    tool_band: float = 0.01
     # Track on the colour image with the table blanked out (it is known from t=0 and static): an
     # LK window straddling an object's outline then follows the object, not the table behind it.
     suppress_table: bool = True
@@ -109,8 +124,10 @@ class FlowConfig:
             raise ValueError(f"FlowConfig: need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
         if self.plane_stride < 1 or self.reseed_after < 1 or self.rigidity_window < 0:
             raise ValueError("FlowConfig: plane_stride and reseed_after must be >= 1, rigidity_window >= 0")
-        if min(self.plane_threshold, self.min_height, self.anchor_band, self.max_speed) <= 0:
-            raise ValueError("FlowConfig: plane_threshold, min_height, anchor_band and max_speed must be > 0")
+        if min(self.plane_threshold, self.min_height, self.anchor_band, self.max_speed, self.tool_band) <= 0:
+            raise ValueError(
+                "FlowConfig: plane_threshold, min_height, anchor_band, max_speed and tool_band must be > 0"
+            )
 
 
 @dataclass(frozen=True)
@@ -184,6 +201,24 @@ class _Episode:
     history: list[np.ndarray] = field(default_factory=list)  # past (N, 3) positions, NaN where unseen
     seeded_at: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     reseeded: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    tool: ToolPoint | None = None  # the tool RoI's tip, added to the flow after that RoI's points
+
+    def tool_index(self) -> int | None:
+        """Where the tool point sits in the flow (right after its RoI's tracked points); None: no tool point."""
+        if self.tool is None:
+            return None
+        return int(np.flatnonzero(self.roi_of_point == self.tool.roi)[-1]) + 1
+
+    def external(self, idx: np.ndarray) -> np.ndarray:
+        """Tracked-point indices as flow indices (the tool point shifts those after it by one)."""
+        at = self.tool_index()
+        idx = np.asarray(idx, dtype=np.int64)
+        return idx if at is None else idx + (idx >= at)
+
+    def with_tool(self, values: np.ndarray, tool_value) -> np.ndarray:
+        """A per-tracked-point array with the tool point's entry inserted where the flow has it."""
+        at = self.tool_index()
+        return values.copy() if at is None else np.insert(values, at, tool_value, axis=0)
 
 
 class FlowGenerator:
@@ -232,23 +267,33 @@ class FlowGenerator:
 
     @property
     def point_pixels(self) -> np.ndarray:
-        """(N, 2) last tracked pixel of every point."""
-        return self._ep().uv.copy()
+        """(N, 2) last tracked pixel of every point of the flow (the tool point's: its projection)."""
+        ep = self._ep()
+        tool = None if ep.tool is None else project(ep.tool.position[None], ep.intrinsics)[0]
+        return ep.with_tool(ep.uv, tool)
 
     @property
     def point_camera_xyz(self) -> np.ndarray:
-        """(N, 3) last known camera-frame position of every point."""
-        return self._ep().xyz.copy()
+        """(N, 3) last known camera-frame position of every point of the flow."""
+        ep = self._ep()
+        return ep.with_tool(ep.xyz, None if ep.tool is None else ep.tool.position)
+
+    @property
+    def tool_point_index(self) -> int | None:
+        """Index of the tool point in the flow's points (None: this flow has none)."""
+        return self._ep().tool_index()
 
     @property
     def seeded_at(self) -> np.ndarray:
         """(N,) step at which each point was (re-)seeded: a point's identity starts there."""
-        return self._ep().seeded_at.copy()
+        ep = self._ep()
+        return ep.with_tool(ep.seeded_at, 0)
 
     @property
     def reseeded(self) -> np.ndarray:
-        """Indices of the points re-seeded by the last ``step``."""
-        return self._ep().reseeded.copy()
+        """Flow indices of the points re-seeded by the last ``step``."""
+        ep = self._ep()
+        return ep.external(ep.reseeded)
 
     def summaries(self) -> dict[str, RoiSummary]:
         return roi_summaries(self._flow(), self.config.min_visible)
@@ -389,6 +434,13 @@ class FlowGenerator:
             reseeded=np.zeros(0, dtype=np.int64),
             history=[xyz.copy()],
         )
+        if cfg.tool_roi in names:
+            ti = list(names).index(cfg.tool_roi)
+            members = roi_of_point == ti
+            region = dense[cfg.tool_roi]
+            with np.errstate(invalid="ignore"):
+                heights = plane.height(region)
+            self._episode.tool = ToolPoint.start(ti, region, heights, xyz[members], visible[members], cfg.tool_band)
         return self._flow()
 
     # --- t > 0 -------------------------------------------------------------------------------------
@@ -410,6 +462,12 @@ class FlowGenerator:
         ep.stamp_ns = stamp_ns
         self._commit(ep, state, ok, stamp_ns)
         ep.reseeded = self._reseed(ep, rgbd, rgb)
+        if ep.tool is not None:
+            members = ep.roi_of_point == ep.tool.roi
+            fresh = np.zeros(len(members), dtype=bool)
+            fresh[ep.reseeded] = True
+            ep.tool.update(ep.xyz[members], ep.visible[members], fresh[members], self.config.rigidity_threshold,
+                           self.config.min_visible)
         return self._flow()
 
     def _gate(self, ep: _Episode, state: TrackState, stamp_ns: int, rgb: np.ndarray) -> np.ndarray:
@@ -605,11 +663,16 @@ class FlowGenerator:
                 if bad.any():
                     good = xyz[members & ~bad]
                     xyz[bad] = np.median(good, axis=0) if len(good) else ep.frame.origin
+        visible = ep.visible
+        if ep.tool is not None:
+            counts = counts.copy()
+            counts[ep.tool.roi] += 1
+            xyz, visible = ep.with_tool(xyz, ep.tool.position), ep.with_tool(visible, ep.tool.visible)
         return MotionFlow(
             names=names,
             counts=counts,
             points=ep.frame.to_canonical(xyz),
-            visible=ep.visible.copy(),
+            visible=visible.copy(),
             canonical_frame_id=ep.frame.frame_id,
         )
 

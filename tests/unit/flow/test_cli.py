@@ -122,7 +122,8 @@ def test_flow_extract_replays_a_bag_into_flow_states(
     stamps = [m.stamp_ns for m in flows]
     assert stamps == sorted(stamps) and stamps[0] == 1_000_000_000
     flow = motion_flow_from_msg(flows[-1].msg)
-    assert flow.names == ("gripper", "handle", "box") and list(flow.counts) == [16, 16, 16]
+    # 16 tracked points per RoI, and the gripper's tool point (flora.flow.tool_point) after its own.
+    assert flow.names == ("gripper", "handle", "box") and list(flow.counts) == [17, 16, 16]
     assert flow.canonical_frame_id == "canonical_box" == flows[-1].msg.header.frame_id
     assert np.isfinite(flow.points).all() and flow.visible.mean() > 0.7
     assert list(rois[0].msg.names) == ["gripper", "handle", "box"] and min(rois[0].msg.scores) > 0.25

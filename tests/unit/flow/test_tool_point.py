@@ -1,0 +1,114 @@
+"""The tool point: found on the RoI's lowest surface at t = 0, moved by the translation most of its
+points agree on, never by a minority (a closing finger), and flagged when too few agree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flora.flow import FlowConfig, FlowGenerator
+from flora.flow.tool_point import ToolPoint
+from tests.unit.flow.scene import STEP_NS, K, object_centre_camera, two_object_scene
+
+
+def _hand(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A wrist block 20-30 cm up and two fingers reaching down to 10 cm (heights = z here)."""
+    wrist = np.column_stack([rng.uniform(-0.04, 0.04, 300), rng.uniform(-0.04, 0.04, 300), rng.uniform(0.2, 0.3, 300)])
+    along = np.tile(np.linspace(0.1, 0.2, 50), 2)  # both fingers alike: the tip is between them
+    fingers = np.column_stack([np.repeat([-0.02, 0.02], 50), np.zeros(100), along])
+    region = np.vstack([wrist, fingers])
+    points = region[::16]  # tracked points all over the hand, both fingers included
+    return region, points, np.ones(len(points), dtype=bool)
+
+
+def test_the_tip_is_the_middle_of_the_lowest_surface_next_to_the_tracked_points() -> None:
+    rng = np.random.default_rng(0)
+    region, points, visible = _hand(rng)
+    stray = np.array([[0.5, 0.5, 0.0]])  # something else low in the RoI's box, far from its points
+    tool = ToolPoint.start(0, np.vstack([region, stray]), np.append(region[:, 2], 0.0), points, visible, band=0.01)
+    assert tool is not None and tool.visible
+    np.testing.assert_allclose(tool.position[:2], [0.0, 0.0], atol=1e-12)  # between the fingers
+    assert 0.1 <= tool.position[2] <= 0.11  # in the lowest band
+
+
+def test_the_tip_moves_with_the_majority_not_with_a_closing_finger() -> None:
+    rng = np.random.default_rng(1)
+    region, points, visible = _hand(rng)
+    tool = ToolPoint.start(0, region, region[:, 2], points, visible, band=0.01)
+    finger = points[:, 2] < 0.2
+    assert 0 < finger.sum() < len(points) / 2
+    step = np.array([0.01, -0.02, -0.03])
+    moved = points + step
+    moved[finger, 0] *= 0.2  # the fingers close: they move toward the middle, not with the hand
+    tool.update(moved, visible, np.zeros(len(points), dtype=bool), threshold=0.012, min_visible=3)
+    assert tool.visible
+    np.testing.assert_allclose(tool.position - tool.tip0, step, atol=1e-9)
+
+
+def test_too_few_agreeing_points_keep_the_tip_and_flag_it() -> None:
+    rng = np.random.default_rng(2)
+    region, points, visible = _hand(rng)
+    tool = ToolPoint.start(0, region, region[:, 2], points, visible, band=0.01)
+    tool.update(points + 0.01, visible, np.zeros(len(points), dtype=bool), threshold=0.012, min_visible=3)
+    before = tool.position.copy()
+    seen = np.zeros(len(points), dtype=bool)
+    seen[:2] = True  # two points left in view: not enough to say where the RoI went
+    tool.update(points + 0.5, seen, np.zeros(len(points), dtype=bool), threshold=0.012, min_visible=3)
+    assert not tool.visible and np.array_equal(tool.position, before)
+
+
+def test_a_reseeded_point_is_anchored_by_the_current_translation() -> None:
+    rng = np.random.default_rng(3)
+    region, points, visible = _hand(rng)
+    tool = ToolPoint.start(0, region, region[:, 2], points, visible, band=0.01)
+    step = np.array([0.0, 0.03, 0.0])
+    now = points + step
+    fresh = np.zeros(len(points), dtype=bool)
+    fresh[0] = True
+    now[0] = [0.3, 0.3, 0.3]  # a new point somewhere else on the hand, seen for the first time
+    tool.update(now, visible, fresh, threshold=0.012, min_visible=3)
+    np.testing.assert_allclose(tool.anchor[0], now[0] - step)
+    tool.update(now + step, visible, np.zeros(len(points), dtype=bool), threshold=0.012, min_visible=3)
+    np.testing.assert_allclose(tool.position - tool.tip0, 2 * step, atol=1e-9)
+
+
+def test_no_surface_next_to_a_visible_point_means_no_tool_point() -> None:
+    region = np.array([[1.0, 1.0, 0.1]])
+    points = np.zeros((3, 3))
+    assert ToolPoint.start(0, region, region[:, 2], points, np.ones(3, dtype=bool), band=0.01) is None
+    assert ToolPoint.start(0, region, region[:, 2], points, np.zeros(3, dtype=bool), band=0.01) is None
+
+
+def test_the_generator_adds_the_tool_point_after_its_roi_and_moves_it_with_the_roi() -> None:
+    scene = two_object_scene()
+    gen = FlowGenerator(scene.spec(), FlowConfig(points_per_roi=24, tool_roi="object"))
+    flow0 = gen.start(*scene.render(), K, 0)
+    assert list(flow0.counts) == [24, 25] and gen.tool_point_index == 48
+    obj = scene.get("object")
+    top_centre = gen.canonical_frame.to_canonical(object_centre_camera(obj))[0]
+    # A flat square: its lowest surface is its whole top, whose middle is the centre.
+    np.testing.assert_allclose(flow0.points[48], top_centre, atol=2e-3)
+    start_cam = object_centre_camera(obj)
+    for t in range(1, 8):
+        obj.u += 2
+        obj.v += 1
+        flow = gen.step(*scene.render(), t * STEP_NS)
+    moved = gen.canonical_frame.rotation.T @ (object_centre_camera(obj) - start_cam)
+    assert flow.visible[48]
+    np.testing.assert_allclose(flow.points[48] - flow0.points[48], moved, atol=2e-3)
+    # Every per-point view of the generator lines up with the flow's points, the tool point included.
+    assert len(gen.point_pixels) == len(gen.point_camera_xyz) == len(gen.seeded_at) == len(flow.points)
+    np.testing.assert_allclose(gen.point_pixels[48], [obj.u + obj.size / 2 - 0.5, obj.v + obj.size / 2 - 0.5], atol=1.5)
+    assert (gen.reseeded != 48).all()
+
+
+def test_an_unknown_tool_roi_adds_nothing() -> None:
+    scene = two_object_scene()
+    gen = FlowGenerator(scene.spec(), FlowConfig(points_per_roi=24))  # the default names a "gripper"
+    flow = gen.start(*scene.render(), K, 0)
+    assert list(flow.counts) == [24, 24] and gen.tool_point_index is None
+
+
+def test_a_bad_band_is_refused() -> None:
+    with pytest.raises(ValueError, match="tool_band"):
+        FlowConfig(tool_band=0.0)
