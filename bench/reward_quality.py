@@ -88,8 +88,9 @@ def _flows(bag: Path, task: str, variant: str, seed: int, spec: TaskSpec, specs:
     from flora.sim import make_env
 
     cached = cache / (bag.stem + ".flow.npz")
-    if cached.is_file():
-        return _load_cached(cached)
+    loaded = _load_cached(cached)  # None when missing or made by another generator version
+    if loaded is not None:
+        return loaded
     errors = []
     demo = None
     method = ""

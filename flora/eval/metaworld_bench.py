@@ -433,8 +433,9 @@ class _Task:
     def flows(self, traj: Trajectory, demo: bool = False) -> tuple[Demo, str]:
         """The trajectory's flow and how its RoIs were found (cached); demos use the ``id`` spec only."""
         path = self.folder(traj.variant) / f"{traj.kind}_seed{traj.seed:04d}.flow.npz"
-        if path.is_file():
-            return load_demo_npz(path)
+        loaded = load_demo_npz(path)  # None when missing or made by another generator version
+        if loaded is not None:
+            return loaded
         errors = []
         tries = [("id spec", lambda: flow_demo(traj, self.spec, self.roi_spec("id")))]
         if not demo:
