@@ -66,9 +66,10 @@ class StaleFrameError(FlowError):
     """A frame whose stamp is not later than the last processed one; it was ignored."""
 
 
-GENERATOR_VERSION = 2
-"""Bumped when the generator's output changes for the same input and config (2: the tool point),
-so caches of its flows (:mod:`flora.eval.flow_cache`) know theirs are stale."""
+GENERATOR_VERSION = 3
+"""Bumped when the generator's output changes for the same input and config, so caches of its flows
+(:mod:`flora.eval.flow_cache`) know theirs are stale. 2: the tool point; 3: its tip at t = 0 is the
+middle of the lowest surface, not its mean."""
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,13 @@ at t = 0 and none by the end — they slide onto the wrist. The gripper's neares
 handle then stays 14 cm away while the fingers hold it, and a reward that asks the gripper to
 reach the handle cannot see the reach.
 
-So the flow adds one point to the gripper's RoI: its tip. At t = 0 it is the mean of the RoI's
+So the flow adds one point to the gripper's RoI: its tip. At t = 0 it is the middle of the RoI's
 lowest surface, a ``band`` thick above the table (a gripper above a tabletop reaches down:
-its fingertips are its lowest part), among the pixels next to the RoI's tracked points. After that
+its fingertips are its lowest part), among the pixels next to the RoI's tracked points: halfway
+the centre of its extent along its principal axes (5th to 95th percentile), not its mean —
+a camera that sees one fingertip better than the other pulls the mean toward it (box_open view1,
+t = 0: the mean 2.7 cm from the true fingertip midpoint, the middle 0.8 cm; default view 0.5 and
+0.2 cm). After that
 it moves by the RoI's translation since t = 0 — the median displacement of its tracked points
 from where each was seeded, over the points that agree with it within ``threshold`` (points
 sliding off a closing finger do not). Translation only, on purpose: with a full rigid fit from a
@@ -66,7 +70,7 @@ class ToolPoint:
         if not attached.any():
             return None
         region, heights = region[attached], heights[attached]
-        tip0 = region[heights <= heights.min() + band].mean(axis=0)
+        tip0 = _middle(region[heights <= heights.min() + band])
         anchor = np.where(seen[:, None], points, np.nan)
         return cls(roi=roi, tip0=tip0, anchor=anchor, shift=np.zeros(3), visible=True)
 
@@ -92,3 +96,15 @@ class ToolPoint:
         # a re-seeded point is a new point, whatever its slot held before.
         fresh = visible & np.isfinite(points).all(axis=1) & (reseeded | ~np.isfinite(self.anchor).all(axis=1))
         self.anchor[fresh] = points[fresh] - self.shift
+
+
+def _middle(surface: np.ndarray) -> np.ndarray:
+    """The centre of a surface's box along its principal axes, robust to stray points (each axis
+    from its 5th to its 95th percentile): between two fingertips however unevenly each is seen."""
+    centre = surface.mean(axis=0)
+    if len(surface) < 2:
+        return centre
+    axes = np.linalg.svd(surface - centre, full_matrices=False)[2]
+    along = (surface - centre) @ axes.T  # (P, k) coordinates on the principal axes
+    lo, hi = np.percentile(along, [5.0, 95.0], axis=0)
+    return centre + ((lo + hi) / 2) @ axes

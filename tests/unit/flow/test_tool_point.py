@@ -81,25 +81,27 @@ def test_no_surface_next_to_a_visible_point_means_no_tool_point() -> None:
 
 def test_the_generator_adds_the_tool_point_after_its_roi_and_moves_it_with_the_roi() -> None:
     scene = two_object_scene()
-    gen = FlowGenerator(scene.spec(), FlowConfig(points_per_roi=24, tool_roi="object"))
+    gen = FlowGenerator(scene.spec(), FlowConfig(points_per_roi=64, tool_roi="object"))
     flow0 = gen.start(*scene.render(), K, 0)
-    assert list(flow0.counts) == [24, 25] and gen.tool_point_index == 48
+    # Enough points that the whole top is next to one (the tip is looked for there only).
+    assert list(flow0.counts) == [64, 65] and gen.tool_point_index == 128
     obj = scene.get("object")
     top_centre = gen.canonical_frame.to_canonical(object_centre_camera(obj))[0]
-    # A flat square: its lowest surface is its whole top, whose middle is the centre.
-    np.testing.assert_allclose(flow0.points[48], top_centre, atol=2e-3)
+    # A flat square: its lowest surface is its whole top, whose middle is the centre — to within a
+    # pixel, 4.75 mm here (the box's edges decide the middle, and the relocated box may clip one).
+    np.testing.assert_allclose(flow0.points[128], top_centre, atol=5e-3)
     start_cam = object_centre_camera(obj)
     for t in range(1, 8):
         obj.u += 2
         obj.v += 1
         flow = gen.step(*scene.render(), t * STEP_NS)
     moved = gen.canonical_frame.rotation.T @ (object_centre_camera(obj) - start_cam)
-    assert flow.visible[48]
-    np.testing.assert_allclose(flow.points[48] - flow0.points[48], moved, atol=2e-3)
+    assert flow.visible[128]
+    np.testing.assert_allclose(flow.points[128] - flow0.points[128], moved, atol=2e-3)
     # Every per-point view of the generator lines up with the flow's points, the tool point included.
     assert len(gen.point_pixels) == len(gen.point_camera_xyz) == len(gen.seeded_at) == len(flow.points)
-    np.testing.assert_allclose(gen.point_pixels[48], [obj.u + obj.size / 2 - 0.5, obj.v + obj.size / 2 - 0.5], atol=1.5)
-    assert (gen.reseeded != 48).all()
+    np.testing.assert_allclose(gen.point_pixels[128], [obj.u + obj.size / 2 - 0.5, obj.v + obj.size / 2 - 0.5], atol=1.5)
+    assert (gen.reseeded != 128).all()
 
 
 def test_an_unknown_tool_roi_adds_nothing() -> None:
