@@ -100,7 +100,8 @@ def test_the_generator_adds_the_tool_point_after_its_roi_and_moves_it_with_the_r
     np.testing.assert_allclose(flow.points[128] - flow0.points[128], moved, atol=2e-3)
     # Every per-point view of the generator lines up with the flow's points, the tool point included.
     assert len(gen.point_pixels) == len(gen.point_camera_xyz) == len(gen.seeded_at) == len(flow.points)
-    np.testing.assert_allclose(gen.point_pixels[128], [obj.u + obj.size / 2 - 0.5, obj.v + obj.size / 2 - 0.5], atol=1.5)
+    centre_px = [obj.u + obj.size / 2 - 0.5, obj.v + obj.size / 2 - 0.5]
+    np.testing.assert_allclose(gen.point_pixels[128], centre_px, atol=1.5)
     assert (gen.reseeded != 128).all()
 
 
