@@ -80,7 +80,10 @@ def test_one_flow_per_frame_with_the_camera_stamps(tmp_path: Path, ros_env: dict
     assert all(m.episode == reply.episode for m in flows)
     assert len(rois) == 1 and list(rois[0].names) == ["gripper", "handle", "box"]
     first, last = convert.motion_flow_from_msg(flows[0]), convert.motion_flow_from_msg(flows[-1])
-    dz = np.median(last.roi_points("gripper")[:, 2]) - np.median(first.roi_points("gripper")[:, 2])
+    # The gripper's height from its tool point, the last of its points (flora.flow.tool_point): the median
+    # of all its points mixes in the last known places of points lost on the way (half the drop, measured).
+    assert last.roi_visible("gripper")[-1]
+    dz = last.roi_points("gripper")[-1, 2] - first.roi_points("gripper")[-1, 2]
     by_stamp = {convert.stamp_ns_of(m): sensors.pose_from_msg(m)[0] for m in poses}
     true_dz = by_stamp[flow_stamps[-1]][2] - by_stamp[flow_stamps[0]][2]  # the TCP's own drop, world z
     assert true_dz < -0.01, "the arm was commanded down"
