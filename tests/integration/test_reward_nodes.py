@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -35,9 +36,23 @@ def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, part
         participant.spin_until(lambda: flows_pub.get_subscription_count() >= 1
                                and success_pub.get_subscription_count() >= 1
                                and participant.node.count_publishers("/flora/reward") >= 1, 60, "the reward nodes")
-        participant.spin_for(0.3)
         flows = approach(12)
         successes = [False] * 11 + [True]
+        # Warm-up episode 0, one more frame at a time until its first reward comes back: discovery can
+        # report the topics before the potential -> reward link matches, and a frame sent into that
+        # gap is lost (seen under load: no reward for episode 1 in 30 s).
+        warm: list[int] = []
+        deadline = time.monotonic() + 60
+        while not any(r.episode == 0 for r in rewards):
+            assert time.monotonic() < deadline, "no reward for the warm-up episode in 60 s"
+            step = len(warm)
+            warm.append(step)
+            stamp = 1_000_000_000 + step * STEP_NS
+            success_pub.publish(convert.to_ros("flora_msgs/msg/SuccessSignal",
+                                               convert.success_signal_fields(False, "test", stamp, 0, step)))
+            flows_pub.publish(convert.to_ros("flora_msgs/msg/FlowState",
+                                             convert.flow_state_fields(flows[0], stamp, 0, step)))
+            participant.spin_for(0.3)
         for episode in (1, 2):  # two episodes: the second must restart o_0 and the shaper
             base = episode * 10 * 1_000_000_000
             for step, (flow, success) in enumerate(zip(flows, successes, strict=True)):
@@ -48,7 +63,7 @@ def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, part
                         (flows_pub, convert.flow_state_fields(flow, stamp, episode, step), "flora_msgs/msg/FlowState")]
                 for pub, fields, type_name in msgs if step % 2 else msgs[::-1]:
                     pub.publish(convert.to_ros(type_name, fields))
-            participant.spin_until(lambda n=episode: len(rewards) >= n * (len(flows) - 1), 30,
+            participant.spin_until(lambda e=episode: sum(r.episode == e for r in rewards) >= len(flows) - 1, 30,
                                    f"the rewards of episode {episode}")
         # Points travel as float32: score exactly what the nodes received.
         on_the_wire = [convert.motion_flow_from_msg(SimpleNamespace(**convert.flow_state_fields(f, 0, 0, 0)))
@@ -61,7 +76,7 @@ def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, part
             np.testing.assert_allclose([r.potential for r in got], [row.potential for row in expected[1:]])
             assert [r.milestone for r in got] == [row.milestone for row in expected[1:]]
             assert got[-1].done and got[-1].success and not any(r.done for r in got[:-1])
-        invalid = [p for p in potentials if not p.valid]
+        invalid = [p for p in potentials if not p.valid and p.episode > 0]
         assert bool(invalid) == (source is FRAGILE)
         assert all("NaN" in p.error for p in invalid)
         assert launcher.poll() is None
