@@ -38,23 +38,25 @@ def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, part
                                and participant.node.count_publishers("/flora/reward") >= 1, 60, "the reward nodes")
         flows = approach(12)
         successes = [False] * 11 + [True]
-        # Warm-up episode 0, one more frame at a time until its first reward comes back: discovery can
-        # report the topics before the potential -> reward link matches, and a frame sent into that
-        # gap is lost (seen under load: no reward for episode 1 in 30 s).
-        warm: list[int] = []
+        # Warm-up episodes of two frames, a new one each time, until one is scored: discovery can report
+        # the topics before the potential -> reward link matches, and a frame sent into that gap is lost
+        # (seen under load: no reward for the first episode in 30 s). A lost first frame loses its whole
+        # episode (the reward node does not score an episode it joined late), hence a new episode each try.
+        warm_up = 0
         deadline = time.monotonic() + 60
-        while not any(r.episode == 0 for r in rewards):
-            assert time.monotonic() < deadline, "no reward for the warm-up episode in 60 s"
-            step = len(warm)
-            warm.append(step)
-            stamp = 1_000_000_000 + step * STEP_NS
-            success_pub.publish(convert.to_ros("flora_msgs/msg/SuccessSignal",
-                                               convert.success_signal_fields(False, "test", stamp, 0, step)))
-            flows_pub.publish(convert.to_ros("flora_msgs/msg/FlowState",
-                                             convert.flow_state_fields(flows[0], stamp, 0, step)))
-            participant.spin_for(0.3)
-        for episode in (1, 2):  # two episodes: the second must restart o_0 and the shaper
-            base = episode * 10 * 1_000_000_000
+        while not any(r.episode == warm_up for r in rewards):
+            assert time.monotonic() < deadline, "no warm-up episode was scored in 60 s"
+            warm_up += 1
+            for step in (0, 1):
+                stamp = warm_up * 1_000_000_000 + step * STEP_NS
+                success_pub.publish(convert.to_ros("flora_msgs/msg/SuccessSignal",
+                                                   convert.success_signal_fields(False, "test", stamp, warm_up, step)))
+                flows_pub.publish(convert.to_ros("flora_msgs/msg/FlowState",
+                                                 convert.flow_state_fields(flows[0], stamp, warm_up, step)))
+            participant.spin_for(0.5)
+        episodes = (warm_up + 1, warm_up + 2)
+        for episode in episodes:  # two episodes: the second must restart o_0 and the shaper
+            base = episode * 10 * 1_000_000_000  # 12 frames of 0.1 s never reach the next base
             for step, (flow, success) in enumerate(zip(flows, successes, strict=True)):
                 stamp = base + step * STEP_NS
                 # Success first for odd steps, flow first for even ones: pairing must not care.
@@ -69,14 +71,14 @@ def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, part
         on_the_wire = [convert.motion_flow_from_msg(SimpleNamespace(**convert.flow_state_fields(f, 0, 0, 0)))
                        for f in flows]
         expected = score_episode(art, on_the_wire, successes)
-        for episode in (1, 2):
+        for episode in episodes:
             got = [r for r in rewards if r.episode == episode]
             assert [r.step for r in got] == [row.step for row in expected[1:]]
             np.testing.assert_allclose([r.reward for r in got], [row.reward for row in expected[1:]], atol=1e-12)
             np.testing.assert_allclose([r.potential for r in got], [row.potential for row in expected[1:]])
             assert [r.milestone for r in got] == [row.milestone for row in expected[1:]]
             assert got[-1].done and got[-1].success and not any(r.done for r in got[:-1])
-        invalid = [p for p in potentials if not p.valid and p.episode > 0]
+        invalid = [p for p in potentials if not p.valid and p.episode in episodes]
         assert bool(invalid) == (source is FRAGILE)
         assert all("NaN" in p.error for p in invalid)
         assert launcher.poll() is None
