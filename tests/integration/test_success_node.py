@@ -45,17 +45,25 @@ class Chain:
                                and node.count_subscribers("/flora/potential") >= 2
                                and node.count_subscribers("/flora/success") >= 2
                                and node.count_publishers("/flora/reward") >= 1, 60, "the potential, success, reward")
-        # Seen is not yet matched back: a frame sent now may be lost. A warm-up episode 0, resent until
-        # the success node answers it, proves the whole chain is listening before the tests' episodes.
+        # Seen is not yet matched back: a frame sent now may be lost, and a reward node that misses an
+        # episode's first frame does not score that episode (seen under load: the operator's episode never
+        # ended). Two-frame warm-up episodes, a new one per try, until one is rewarded prove the whole chain
+        # is listening; the tests' episodes are numbered after them (``base``).
         warm = make_flow({"gripper": [0.3, 0.0, 0.1], "object": [0.0, 0.0, 0.1]})
-        stamp = 1 * STEP_NS
-        deadline = time.monotonic() + 30
-        while not any(convert.stamp_ns_of(s) == stamp for s in self.successes):
-            assert time.monotonic() < deadline, "the chain never answered a warm-up frame"
-            self.flows.publish(convert.to_ros("flora_msgs/msg/FlowState", convert.flow_state_fields(warm, stamp, 0, 0)))
+        self.base = 0
+        deadline = time.monotonic() + 60
+        while self.base == 0 or not any(r.episode == self.base for r in self.rewards):
+            assert time.monotonic() < deadline, "the chain never rewarded a warm-up episode"
+            self.base += 1
+            for step in (0, 1):
+                stamp = self.base * 10 * NS_PER_S + step * STEP_NS
+                self.flows.publish(convert.to_ros("flora_msgs/msg/FlowState",
+                                                  convert.flow_state_fields(warm, stamp, self.base, step)))
             participant.spin_for(0.5)
 
     def frame(self, flow, episode: int, step: int) -> int:
+        """Send the frame of the test's ``episode`` (numbered after the warm-ups) and wait for its success signal."""
+        episode = self.base + episode
         stamp = episode * 10 * NS_PER_S + step * STEP_NS
         self.flows.publish(convert.to_ros("flora_msgs/msg/FlowState", convert.flow_state_fields(flow, stamp,
                                                                                                  episode, step)))
@@ -64,7 +72,7 @@ class Chain:
         return stamp
 
     def of(self, episode: int) -> list:
-        return [s for s in self.successes if s.episode == episode]
+        return [s for s in self.successes if s.episode == self.base + episode]
 
 
 def test_operator_topic_ends_the_episode_and_only_that_one(tmp_path: Path, ros_env: dict, participant) -> None:
@@ -89,7 +97,7 @@ def test_operator_topic_ends_the_episode_and_only_that_one(tmp_path: Path, ros_e
         assert {s.source for s in signals} == {"operator_topic"}
         participant.spin_until(lambda: any(r.done for r in chain.rewards), 20, "the reward node to end the episode")
         ended = [r for r in chain.rewards if r.done]
-        assert ended[0].step == 6 and ended[0].success and ended[0].episode == 1
+        assert ended[0].step == 6 and ended[0].success and ended[0].episode == chain.base + 1
 
         for step, flow in enumerate(flows):  # the next episode: the operator said nothing
             chain.frame(flow, 2, step)
