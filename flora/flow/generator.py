@@ -109,7 +109,7 @@ class FlowConfig:
     reseed_exclusion_px: int = 3  # new seeds stay this far (pixels) from other RoIs' visible points
     # The tool point (flora.flow.tool_point): the flow adds the tip of this RoI — a gripper's
     # fingertips, which LK cannot follow on its own — carried by the RoI's translation; the tip at
-    # t = 0 is the mean of its lowest surface, ``tool_band`` metres thick ("": no tool point).
+    # t = 0 is the middle of its lowest surface, ``tool_band`` metres thick ("": no tool point).
     tool_roi: str = "gripper"
     tool_band: float = 0.01
     # Track on the colour image with the table blanked out (it is known from t=0 and static): an
@@ -666,8 +666,7 @@ class FlowGenerator:
                     xyz[bad] = np.median(good, axis=0) if len(good) else ep.frame.origin
         visible = ep.visible
         if ep.tool is not None:
-            counts = counts.copy()
-            counts[ep.tool.roi] += 1
+            counts[ep.tool.roi] += 1  # counts is bincount's own array
             xyz, visible = ep.with_tool(xyz, ep.tool.position), ep.with_tool(visible, ep.tool.visible)
         return MotionFlow(
             names=names,
