@@ -145,9 +145,10 @@ def test_killed_learner_holds_within_the_watchdog_bound(tmp_path: Path, ros_env:
         hold_at = len(arm.targets)
         silence = float(re.search(r"for ([0-9.]+) s", arm.state()["hold_reason"]).group(1))
         # The bridge's own clock: it never holds early, and holds within the timeout plus its 20 ms timer
-        # period and some scheduling slack on a loaded machine.
+        # period and some scheduling slack on a loaded machine. The reason rounds to the millisecond, so a hold
+        # 0.3 ms after the timeout reads as exactly the timeout.
         print(f"watchdog hold after {silence:.3f} s of silence (timeout {LIMITS.watchdog_timeout_s} s)")
-        assert LIMITS.watchdog_timeout_s < silence <= LIMITS.watchdog_timeout_s + 0.2, silence
+        assert LIMITS.watchdog_timeout_s <= silence <= LIMITS.watchdog_timeout_s + 0.2, silence
         participant.spin_for(1.0)
         after = arm.target_positions(hold_at - 1)  # the hold target and anything after it
         assert np.allclose(after, after[0], atol=1e-9), "targets kept changing after the hold"
