@@ -10,7 +10,8 @@ only the rendered RGB-D frames and the intrinsics. Measured:
   frame is rigid, so distances are the same there). Reported: median and p90 over frames.
 * **Cross-variant invariance.** The canonical-frame RoI centroids of the same seed under
   ``position2`` and ``view1`` against ``default``, step by step (truncated to the shorter
-  episode): median distance per RoI. Also the gripper→object distance, a relative quantity that
+  episode): median distance per RoI, and of the gripper's tool point (one physical point, so the
+  faces a camera happens to sample do not move it). Also the gripper→object distance, a relative quantity that
   needs no frame, and each RoI's displacement o_t - o_0 (the motion since the first frame, which
   does not depend on which faces of a body the camera samples). ``view1`` moves only the camera,
   so the scene — and with it the ideal canonical flow — is identical to ``default``; ``position2``
@@ -186,6 +187,9 @@ def run_episode(
             row["gripper"]["tool_error"] = (
                 None if tool is None or not flow.visible[tool] else float(np.linalg.norm(est[tool] - true_cam[tool]))
             )
+            if tool is not None:  # canonical-frame tool point, flow and ideal, for the cross-variant comparison
+                row["gripper"]["tool"] = flow.points[tool].tolist() if flow.visible[tool] else [np.nan] * 3
+                row["gripper"]["ideal_tool"] = true_ideal[tool].tolist()
             frames.append(row)
 
         record(flow)
@@ -297,6 +301,17 @@ def compare(base: dict[str, Any], other: dict[str, Any], object_roi: str) -> dic
                 "ideal_cm": _median_norm(ideal_o - ideal_b),
                 "perception_cm": _median_norm((flow_o - ideal_o) - (flow_b - ideal_b)),
             }
+    # The tool point is one physical point (the fingertips' midpoint), whichever faces the camera samples.
+    if "tool" in fb[0]["gripper"]:
+        flow_b, flow_o = _series(fb, "gripper", "tool"), _series(fo, "gripper", "tool")
+        ideal_b, ideal_o = _series(fb, "gripper", "ideal_tool"), _series(fo, "gripper", "ideal_tool")
+        seen = np.isfinite(flow_b).all(axis=1) & np.isfinite(flow_o).all(axis=1)
+        out["gripper"]["tool point"] = {
+            "steps": int(seen.sum()),
+            "flow_cm": _median_norm((flow_o - flow_b)[seen]),
+            "ideal_cm": _median_norm((ideal_o - ideal_b)[seen]),
+            "perception_cm": _median_norm(((flow_o - ideal_o) - (flow_b - ideal_b))[seen]),
+        }
     # A relative quantity needs no frame at all: the gripper-object distance over time.
     dist = {}
     both = np.array(
