@@ -13,7 +13,6 @@ and the ratio to the slowest is the number to trust: these machines are shared a
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -22,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flora.eval.results import write_json
 from flora.learning.bo import BOConfig, maximize_ucb
 
 
@@ -91,8 +91,7 @@ def main(argv: list[str] | None = None) -> None:
     result = run(args)
     print_table(result)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.out, result, indent=2)
         print(f"wrote {args.out}")
 
 

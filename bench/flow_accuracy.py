@@ -29,7 +29,6 @@ Run: ``MUJOCO_GL=egl python bench/flow_accuracy.py --out bench/results/flow_accu
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -40,6 +39,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
+from flora.eval.results import write_json
 from flora.flow.generator import FlowConfig, FlowGenerator, roi_summaries, summarize_points
 from flora.flow.relocate import RelocationError
 from flora.flow.sim_support import (
@@ -378,8 +378,7 @@ def main(argv: list[str] | None = None) -> int:
         _print_task(task, table, invariance)
     results["seconds"] = time.time() - t_start
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=1))
+        write_json(args.out, results)
         print(f"wrote {args.out}")
     return 0
 

@@ -48,7 +48,6 @@ Runtime on these 2 shared cores: ``--quick`` about 2–4 minutes, the default ab
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
@@ -61,6 +60,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+from flora.eval.results import write_json
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering for the recorder
 
@@ -271,19 +272,6 @@ def table(summary: dict[str, dict[str, tuple[float, float]]], seeds: int) -> str
     return "\n".join(out)
 
 
-def _plain(value: object) -> object:
-    """``value`` as strict JSON data: numpy scalars as Python numbers, NaN/inf (undefined metrics) as null."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="box_open", help="sim task (default box_open)")
@@ -358,7 +346,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "machine": {"platform": platform.platform(), "python": platform.python_version(),
                         "torch_threads": args.threads, "cpus": os.cpu_count()},
         }
-        args.out.write_text(json.dumps(_plain(record), indent=2, allow_nan=False) + "\n")
+        write_json(args.out, record, indent=2)
         print(f"wrote {args.out}")
     return 0
 

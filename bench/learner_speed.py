@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import json
 import math
 import os
 import platform
@@ -47,6 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from flora.eval.results import write_json
 from flora.rl.config import CPU_CRITIC_GROUP_SIZE, RLPDConfig, apply_threads
 from flora.rl.networks import TanhGaussianActor
 from flora.rl.rlpd import RLPDAgent, polyak_update
@@ -258,8 +258,7 @@ def main(argv: list[str] | None = None) -> None:
     result = run(args)
     print_table(result)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.out, result, indent=2)
         print(f"wrote {args.out}")
 
 

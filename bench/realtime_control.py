@@ -22,7 +22,6 @@ Writes ``bench/results/realtime_control.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -33,6 +32,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from flora.eval.results import write_json  # noqa: E402
 from launch_scripts.environment import FASTDDS_PROFILE, private_domain_id  # noqa: E402
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -95,8 +95,7 @@ def main() -> int:
         print(f"{r['label']:10} {r['steps']:>6} {r['ticks_late']:>5} {r['tick_interval_max_ms']:>7.0f} "
               f"{r['updates']:>8} {r['updates_skipped']:>8} {r['train_ms_mean']:>8.1f} {r['frames_dropped']:>8} "
               f"{r['frames_skipped']:>15}")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"args": vars(args), "results": results}, indent=2) + "\n")
+    write_json(args.out, {"args": vars(args), "results": results}, indent=2)
     print(f"wrote {args.out}")
     return 0
 

@@ -32,7 +32,6 @@ Run: ``MUJOCO_GL=egl python bench/reward_quality.py --task box_open``
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -46,6 +45,7 @@ import numpy as np
 
 from flora.eval.flow_cache import load_demo_npz, save_demo_npz
 from flora.eval.metrics import process_alignment, reward_difference, reward_rank
+from flora.eval.results import write_json
 from flora.learning.config import LearnConfig
 from flora.learning.dataset import DatasetError, Demo, DemoSet, load_demo
 from flora.learning.task_spec import TaskSpec
@@ -284,8 +284,7 @@ def main(argv: list[str] | None = None) -> int:
         for env in envs.values():
             env.close()
     result["seconds"] = time.perf_counter() - t0
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1))
+    write_json(out, result)
     print(f"\n{args.task}: learning {result['learning_seconds']:.0f} s, label accuracy "
           f"{result['label_accuracy'] if result['label_accuracy'] is None else round(result['label_accuracy'], 3)}")
     print(f"{'variant':10s} {'proc.align':>10s} {'rank':>7s} {'diff':>7s}   (targets: PA ≥0.95 default / ≥0.85 OOD, "

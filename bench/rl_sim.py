@@ -39,7 +39,6 @@ Run: ``MUJOCO_GL=egl nice -n 5 .venv/bin/python bench/rl_sim.py --task box_open 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -53,6 +52,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 
 from flora.artifact import RewardArtifact
+from flora.eval.results import write_json
 from flora.flow.canonical import CanonicalFrameError
 from flora.flow.generator import FlowConfig, FlowError, FlowGenerator
 from flora.flow.motion_flow import MotionFlow
@@ -562,10 +562,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    f"{args.env_steps} env steps, UTD {config.utd_ratio}")
         payload = {**header, "partial": running is not None, "wall_s": round(time.monotonic() - started, 1),
                    "plot": str(png), "results": {r.reward: _result_dict(r) for r in done}}
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(".json.part")
-        tmp.write_text(json.dumps(payload, indent=1))
-        tmp.replace(out)
+        write_json(out, payload)
         return png
 
     for kind in args.rewards:

@@ -31,7 +31,6 @@ Run: ``MUJOCO_GL=egl python bench/tracker_latency.py --out bench/results/tracker
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -44,6 +43,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import cv2
 import numpy as np
 
+from flora.eval.results import write_json
 from flora.flow.camera import CameraIntrinsics, clean_depth, lift, lift_image, sample_depth
 from flora.flow.canonical import fit_plane
 from flora.flow.generator import FlowConfig, FlowGenerator
@@ -355,8 +355,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{target[0]['p99_ms']:.2f} ms -> {'met' if ok else 'NOT met'}"
         )
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=1))
+        write_json(args.out, results)
         print(f"wrote {args.out}")
     return 0
 

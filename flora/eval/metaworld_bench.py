@@ -58,7 +58,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -72,6 +71,7 @@ import yaml
 
 from flora.eval.flow_cache import load_demo_npz, save_demo_npz
 from flora.eval.metrics import process_alignment, reward_difference, reward_rank
+from flora.eval.results import plain, write_json
 from flora.learning.config import LearnConfig
 from flora.learning.dataset import DatasetError, Demo
 from flora.learning.task_spec import TaskSpec
@@ -733,20 +733,6 @@ def plot_curves(task_result: dict[str, Any], models: Sequence[str], path: Path) 
                        title_size=9)
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def run(cfg: BenchConfig, out: Path, say: Callable[[str], None] = print) -> dict[str, Any]:
     """The whole benchmark; writes ``out`` (JSON), ``out`` with ``.md`` (table) and the curve plots.
 
@@ -757,7 +743,7 @@ def run(cfg: BenchConfig, out: Path, say: Callable[[str], None] = print) -> dict
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
     t0 = time.perf_counter()
-    result: dict[str, Any] = {"config": _plain(asdict(cfg)), "definitions": DEFINITIONS,
+    result: dict[str, Any] = {"config": plain(asdict(cfg)), "definitions": DEFINITIONS,
                               "paper_table_I_quoted": PAPER, "model_labels": MODEL_LABELS, "tasks": []}
     for task in cfg.tasks:
         try:
@@ -783,8 +769,7 @@ def _write(result: dict[str, Any], cfg: BenchConfig, out: Path, t0: float) -> No
         if t["task"] == cfg.plot_task or (len(done) == 1):
             plots.append(str(plot_curves(t, cfg.models, out.with_name(out.stem + f"_{t['task']}_curves.png"))))
     result["plots"] = plots
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(_plain(result), indent=1))
+    write_json(out, result)
     title = f"# Meta-World reward quality (tasks averaged: {', '.join(result['tasks_averaged'])})"
     out.with_suffix(".md").write_text(f"{title}\n\n{table}\n")
 
