@@ -57,6 +57,24 @@ class TestParticipant:
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.02)
 
+    def warm_up(self, send: Callable[[int], None], answered: Callable[[int], bool], timeout_s: float, what: str,
+                patience_s: float = 0.5) -> int:
+        """Send warm-up episodes 1, 2, … (``send(episode)``), a new one each try, until one is ``answered``;
+        returns its number (the test's own episodes follow it).
+
+        Discovery can report a topic before every link of a chain has matched, and a message sent into that
+        gap is lost (seen under load). A node that missed an episode's first frame does not score that
+        episode, so a retry must be a new episode, not the same frames again."""
+        episode = 0
+        deadline = time.monotonic() + timeout_s
+        while episode == 0 or not answered(episode):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no warm-up episode reached {what} in {timeout_s} s ({episode} sent)")
+            episode += 1
+            send(episode)
+            self.spin_for(patience_s)
+        return episode
+
     def call(self, srv_type: type, name: str, request: Any, timeout_s: float = 20.0) -> Any:
         client = self.node.create_client(srv_type, name)
         self.spin_until(lambda: client.service_is_ready(), timeout_s, f"service {name}")

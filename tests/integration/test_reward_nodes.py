@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -38,22 +37,16 @@ def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, part
                                and participant.node.count_publishers("/flora/reward") >= 1, 60, "the reward nodes")
         flows = approach(12)
         successes = [False] * 11 + [True]
-        # Warm-up episodes of two frames, a new one each time, until one is scored: discovery can report
-        # the topics before the potential -> reward link matches, and a frame sent into that gap is lost
-        # (seen under load: no reward for the first episode in 30 s). A lost first frame loses its whole
-        # episode (the reward node does not score an episode it joined late), hence a new episode each try.
-        warm_up = 0
-        deadline = time.monotonic() + 60
-        while not any(r.episode == warm_up for r in rewards):
-            assert time.monotonic() < deadline, "no warm-up episode was scored in 60 s"
-            warm_up += 1
+        def send_warm_up(episode: int) -> None:  # two frames: a first frame and one the node can reward
             for step in (0, 1):
-                stamp = warm_up * 1_000_000_000 + step * STEP_NS
+                stamp = episode * 1_000_000_000 + step * STEP_NS
                 success_pub.publish(convert.to_ros("flora_msgs/msg/SuccessSignal",
-                                                   convert.success_signal_fields(False, "test", stamp, warm_up, step)))
+                                                   convert.success_signal_fields(False, "test", stamp, episode, step)))
                 flows_pub.publish(convert.to_ros("flora_msgs/msg/FlowState",
-                                                 convert.flow_state_fields(flows[0], stamp, warm_up, step)))
-            participant.spin_for(0.5)
+                                                 convert.flow_state_fields(flows[0], stamp, episode, step)))
+
+        warm_up = participant.warm_up(send_warm_up, lambda e: any(r.episode == e for r in rewards), 60,
+                                      "the reward topic")
         episodes = (warm_up + 1, warm_up + 2)
         for episode in episodes:  # two episodes: the second must restart o_0 and the shaper
             base = episode * 10 * 1_000_000_000  # 12 frames of 0.1 s never reach the next base

@@ -7,7 +7,6 @@ episode on it.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
@@ -45,21 +44,18 @@ class Chain:
                                and node.count_subscribers("/flora/potential") >= 2
                                and node.count_subscribers("/flora/success") >= 2
                                and node.count_publishers("/flora/reward") >= 1, 60, "the potential, success, reward")
-        # Seen is not yet matched back: a frame sent now may be lost, and a reward node that misses an
-        # episode's first frame does not score that episode (seen under load: the operator's episode never
-        # ended). Two-frame warm-up episodes, a new one per try, until one is rewarded prove the whole chain
-        # is listening; the tests' episodes are numbered after them (``base``).
+        # Seen is not yet matched back (the harness's ``warm_up``); the tests' episodes follow the warm-ups
+        # (``base``).
         warm = make_flow({"gripper": [0.3, 0.0, 0.1], "object": [0.0, 0.0, 0.1]})
-        self.base = 0
-        deadline = time.monotonic() + 60
-        while self.base == 0 or not any(r.episode == self.base for r in self.rewards):
-            assert time.monotonic() < deadline, "the chain never rewarded a warm-up episode"
-            self.base += 1
+
+        def send_warm_up(episode: int) -> None:
             for step in (0, 1):
-                stamp = self.base * 10 * NS_PER_S + step * STEP_NS
+                stamp = episode * 10 * NS_PER_S + step * STEP_NS
                 self.flows.publish(convert.to_ros("flora_msgs/msg/FlowState",
-                                                  convert.flow_state_fields(warm, stamp, self.base, step)))
-            participant.spin_for(0.5)
+                                                  convert.flow_state_fields(warm, stamp, episode, step)))
+
+        self.base = participant.warm_up(send_warm_up, lambda e: any(r.episode == e for r in self.rewards), 60,
+                                        "the reward topic through potential and success")
 
     def frame(self, flow, episode: int, step: int) -> int:
         """Send the frame of the test's ``episode`` (numbered after the warm-ups) and wait for its success signal."""
