@@ -274,6 +274,19 @@ def _median_norm(d: np.ndarray) -> float | None:
     return 100 * float(np.median(n)) if len(n) else None
 
 
+def _difference(flow_b: np.ndarray, flow_o: np.ndarray, ideal_b: np.ndarray, ideal_o: np.ndarray,
+                steps: np.ndarray) -> dict[str, Any]:
+    """Median other-minus-base difference over ``steps`` (cm): of the flow, of the ideal, and of the part
+    perception adds (flow - ideal)."""
+    flow_b, flow_o, ideal_b, ideal_o = flow_b[steps], flow_o[steps], ideal_b[steps], ideal_o[steps]
+    return {
+        "steps": int(steps.sum()),
+        "flow_cm": _median_norm(flow_o - flow_b),
+        "ideal_cm": _median_norm(ideal_o - ideal_b),
+        "perception_cm": _median_norm((flow_o - ideal_o) - (flow_b - ideal_b)),
+    }
+
+
 def compare(base: dict[str, Any], other: dict[str, Any], object_roi: str) -> dict[str, Any]:
     """Cross-variant difference per RoI (median over aligned steps, cm), for the median centroid
     and the extent centre: the flow's ("flow"), the same points' true positions in the true frame
@@ -293,25 +306,15 @@ def compare(base: dict[str, Any], other: dict[str, Any], object_roi: str) -> dic
                       for which, frames in (("b", fb), ("o", fo))}
             if key == "displacement":  # the motion since the first frame: o_t - o_0 of the RoI's centroid
                 series = {k: v - v[0] for k, v in series.items()}
-            flow_b, flow_o = series["flow", "b"][both], series["flow", "o"][both]
-            ideal_b, ideal_o = series["ideal", "b"][both], series["ideal", "o"][both]
-            out.setdefault(name, {})[key] = {
-                "steps": int(both.sum()),
-                "flow_cm": _median_norm(flow_o - flow_b),
-                "ideal_cm": _median_norm(ideal_o - ideal_b),
-                "perception_cm": _median_norm((flow_o - ideal_o) - (flow_b - ideal_b)),
-            }
+            out.setdefault(name, {})[key] = _difference(
+                series["flow", "b"], series["flow", "o"], series["ideal", "b"], series["ideal", "o"], both
+            )
     # The tool point is one physical point (the fingertips' midpoint), whichever faces the camera samples.
     if "tool" in fb[0]["gripper"]:
         flow_b, flow_o = _series(fb, "gripper", "tool"), _series(fo, "gripper", "tool")
         ideal_b, ideal_o = _series(fb, "gripper", "ideal_tool"), _series(fo, "gripper", "ideal_tool")
         seen = np.isfinite(flow_b).all(axis=1) & np.isfinite(flow_o).all(axis=1)
-        out["gripper"]["tool point"] = {
-            "steps": int(seen.sum()),
-            "flow_cm": _median_norm((flow_o - flow_b)[seen]),
-            "ideal_cm": _median_norm((ideal_o - ideal_b)[seen]),
-            "perception_cm": _median_norm(((flow_o - ideal_o) - (flow_b - ideal_b))[seen]),
-        }
+        out["gripper"]["tool point"] = _difference(flow_b, flow_o, ideal_b, ideal_o, seen)
     # A relative quantity needs no frame at all: the gripper-object distance over time.
     dist = {}
     both = np.array(
@@ -319,15 +322,10 @@ def compare(base: dict[str, Any], other: dict[str, Any], object_roi: str) -> dic
     )
     for label, key in (("flow", "centroid"), ("ideal", "ideal_centroid")):
         for which, frames in (("b", fb), ("o", fo)):
-            g, o = _series(frames, "gripper", key)[both], _series(frames, object_roi, key)[both]
-            dist[label + which] = np.linalg.norm(g - o, axis=1)
+            dist[label + which] = np.linalg.norm(_series(frames, "gripper", key) - _series(frames, object_roi, key),
+                                                 axis=1)
     out[f"gripper-{object_roi} distance"] = {
-        "centroid": {
-            "steps": int(both.sum()),
-            "flow_cm": _median_norm(dist["flowo"] - dist["flowb"]),
-            "ideal_cm": _median_norm(dist["idealo"] - dist["idealb"]),
-            "perception_cm": _median_norm((dist["flowo"] - dist["idealo"]) - (dist["flowb"] - dist["idealb"])),
-        }
+        "centroid": _difference(dist["flowb"], dist["flowo"], dist["idealb"], dist["idealo"], both)
     }
     return out
 

@@ -10,7 +10,6 @@ size each step, once physics only (the baseline). Only ``env.step`` is timed; re
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -21,6 +20,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: headless
 
 import mujoco
 
+from flora.eval.results import write_json
 from flora.sim import TASKS, SimConfig, make_env
 from flora.sim.scripted import make_policy
 
@@ -95,8 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "cpus": os.cpu_count(),
             "rows": rows,
         }
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=2)
+        write_json(args.out, result, indent=2)
         print(f"wrote {args.out}")
     return 0
 

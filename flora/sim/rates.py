@@ -7,13 +7,13 @@ default, since rendering does not change the physics.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from flora.eval.results import write_json
 from flora.sim import TASKS, VARIANTS, SimConfig, make_env
 from flora.sim.scripted import make_policy, rollout
 
@@ -53,8 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for variant, row in rows.items():
             print(f"{task:<14}{variant:<11}{row['success_rate']:>9.2f}{row['mean_steps']:>8.1f}  {row['failed_seeds']}")
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(table, f, indent=2)
+        write_json(args.out, table, indent=2)
     return 0
 
 
