@@ -17,8 +17,9 @@ the colour image with the table blanked out (``suppress_table``): the table is s
 from t = 0, and without its texture an LK window on an object's outline follows the object.
 
 The RoI named ``tool_roi`` (the gripper) gets one more point after its tracked ones: its tip,
-found at t = 0 and carried by the RoI's translation (:mod:`flora.flow.tool_point`), because LK
-cannot hold a point on a finger a few pixels wide; ``tool_point_index`` says where it is.
+found at t = 0 and carried by the RoI's translation and turn about the table's normal
+(:mod:`flora.flow.tool_point`), because LK cannot hold a point on a finger a few pixels wide;
+``tool_point_index`` says where it is.
 
 Per point, ``visible`` is True when the point was tracked in this frame with a depth reading and
 passed the gates. A point that is not visible keeps its last known position (never a made-up
@@ -66,10 +67,10 @@ class StaleFrameError(FlowError):
     """A frame whose stamp is not later than the last processed one; it was ignored."""
 
 
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 """Bumped when the generator's output changes for the same input and config, so caches of its flows
 (:mod:`flora.eval.flow_cache`) know theirs are stale. 2: the tool point; 3: its tip at t = 0 is the
-middle of the lowest surface, not its mean."""
+middle of the lowest surface, not its mean; 4: the tip follows the RoI's turn about the table's normal."""
 
 
 @dataclass(frozen=True)
@@ -108,8 +109,8 @@ class FlowConfig:
     reseed_box_margin: float = 4.0  # pixels around the visible points' box searched for new seeds
     reseed_exclusion_px: int = 3  # new seeds stay this far (pixels) from other RoIs' visible points
     # The tool point (flora.flow.tool_point): the flow adds the tip of this RoI — a gripper's
-    # fingertips, which LK cannot follow on its own — carried by the RoI's translation; the tip at
-    # t = 0 is the middle of its lowest surface, ``tool_band`` metres thick ("": no tool point).
+    # fingertips, which LK cannot follow on its own — carried by the RoI's translation and turn; the tip
+    # at t = 0 is the middle of its lowest surface, ``tool_band`` metres thick ("": no tool point).
     tool_roi: str = "gripper"
     tool_band: float = 0.01
     # Track on the colour image with the table blanked out (it is known from t=0 and static): an
@@ -441,7 +442,8 @@ class FlowGenerator:
             region = dense[cfg.tool_roi]
             with np.errstate(invalid="ignore"):
                 heights = plane.height(region)
-            self._episode.tool = ToolPoint.start(ti, region, heights, xyz[members], visible[members], cfg.tool_band)
+            self._episode.tool = ToolPoint.start(ti, region, heights, xyz[members], visible[members], cfg.tool_band,
+                                                 axis=plane.normal)
         return self._flow()
 
     # --- t > 0 -------------------------------------------------------------------------------------

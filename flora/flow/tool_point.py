@@ -14,13 +14,19 @@ the centre of its extent along its principal axes (5th to 95th percentile), not 
 a camera that sees one fingertip better than the other pulls the mean toward it (box_open view1,
 t = 0: the mean 2.7 cm from the true fingertip midpoint, the middle 0.8 cm; default view 0.5 and
 0.2 cm). After that
-it moves by the RoI's translation since t = 0 — the median displacement of its tracked points
-from where each was seeded, over the points that agree with it within ``threshold`` (points
-sliding off a closing finger do not). Translation only, on purpose: with a full rigid fit from a
-few points on the wrist, a rotation error of a few degrees moved the tip, 10–15 cm away, by up to
-25 cm (box_open view1); the translation model stayed within 3 cm of the true fingertip midpoint
-there and within 1.3 cm from the default view. A gripper turning about its own axis (a bulb being
-unscrewed) barely moves its tip, which sits on that axis.
+it moves with the RoI's points: the motion they agree on since t = 0 — a translation plus a turn
+about the table's normal — over the points that agree with it within ``threshold`` (points
+sliding off a closing finger do not). Which motion: a small RANSAC, each hypothesis a turn angle
+(the current one, none, and the angles that random pairs of points a lever apart have turned by),
+its translation the median of what each point then says, its score the points within
+``threshold``; the best is refined on its inliers (2-D Procrustes across the axis when they
+spread a lever apart, the translation their median). Only the turn about the vertical, on purpose:
+with a full 3-D rigid fit from a few points on the wrist, a tilt error of a few degrees moved the
+tip, 10–15 cm below, by up to 25 cm (box_open view1); a turn about the vertical moves the tip only
+by its horizontal offset from the points, and a wrist turning about its own axis (a bulb being
+unscrewed, 0.25 rad a step) is what it must follow — translation alone read the wrist's points
+circling the axis as the hand moving (bulb_unscrew default: tip error p90 8.7 cm translation-only,
+2.9 cm with the turn; box_open, which does not turn, unchanged: probe on seed 1).
 
 The tip is ``visible`` when at least ``min_visible`` points agree on the translation; otherwise it
 keeps its last position and says it is not visible, like every other point.
@@ -42,9 +48,13 @@ class ToolPoint:
 
     roi: int  # index of the RoI in the flow
     tip0: np.ndarray  # (3,) tip at t = 0
-    anchor: np.ndarray  # (M, 3) each of the RoI's M points minus the RoI's translation when it was seeded; NaN: unknown
-    shift: np.ndarray  # (3,) the RoI's translation since t = 0
+    anchor: np.ndarray  # (M, 3) each of the RoI's M points carried back to the RoI's t = 0 pose; NaN: unknown
+    axis: np.ndarray | None  # (3,) unit table normal: the turn's axis direction; None: translation only
+    shift: np.ndarray  # (3,) the RoI's translation since t = 0 (after its turn about the camera origin)
+    turn: float = 0.0  # radians about ``axis`` since t = 0
     visible: bool = True
+    lever: float = 0.01  # metres across the axis two points need to vote for a turn
+    samples: int = 64  # point pairs drawn per frame for turn hypotheses
 
     @classmethod
     def start(
@@ -56,10 +66,12 @@ class ToolPoint:
         visible: np.ndarray,
         band: float,
         near: float = 0.02,
+        axis: np.ndarray | None = None,
     ) -> ToolPoint | None:
         """The tip of an RoI from its t = 0 surface ``region`` (P, 3; heights above the table
         ``region_heights``) and its seeded ``points`` (M, 3); None when no surface is next to a
-        visible point (the flow then has no tip for this RoI)."""
+        visible point (the flow then has no tip for this RoI). ``axis``: the table's normal, about
+        which the RoI may turn (None: the tip follows the RoI's translation only)."""
         seen = visible & np.isfinite(points).all(axis=1)
         ok = np.isfinite(region).all(axis=1) & np.isfinite(region_heights)
         if not seen.any() or not ok.any():
@@ -72,12 +84,18 @@ class ToolPoint:
         region, heights = region[attached], heights[attached]
         tip0 = _middle(region[heights <= heights.min() + band])
         anchor = np.where(seen[:, None], points, np.nan)
-        return cls(roi=roi, tip0=tip0, anchor=anchor, shift=np.zeros(3), visible=True)
+        unit = None if axis is None else np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+        return cls(roi=roi, tip0=tip0, anchor=anchor, axis=unit, shift=np.zeros(3), visible=True)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """(3, 3) the RoI's turn since t = 0."""
+        return np.eye(3) if self.axis is None else _turn(self.axis, self.turn)
 
     @property
     def position(self) -> np.ndarray:
         """(3,) camera-frame tip now."""
-        return self.tip0 + self.shift
+        return self.rotation @ self.tip0 + self.shift
 
     def update(self, points: np.ndarray, visible: np.ndarray, reseeded: np.ndarray, threshold: float,
                min_visible: int) -> None:
@@ -86,16 +104,62 @@ class ToolPoint:
         known = visible & ~reseeded & np.isfinite(self.anchor).all(axis=1) & np.isfinite(points).all(axis=1)
         self.visible = False
         if known.sum() >= min_visible:
-            moved = points[known] - self.anchor[known]
-            median = np.median(moved, axis=0)
-            agree = np.linalg.norm(moved - median, axis=1) <= threshold
-            if agree.sum() >= min_visible:
-                self.shift = np.median(moved[agree], axis=0)
+            fit = self._fit(self.anchor[known], points[known], threshold, min_visible)
+            if fit is not None:
+                self.turn, self.shift = fit
                 self.visible = True
-        # New points (re-seeded, or seen for the first time) are anchored by the current translation;
+        # New points (re-seeded, or seen for the first time) are anchored by the current motion;
         # a re-seeded point is a new point, whatever its slot held before.
         fresh = visible & np.isfinite(points).all(axis=1) & (reseeded | ~np.isfinite(self.anchor).all(axis=1))
-        self.anchor[fresh] = points[fresh] - self.shift
+        self.anchor[fresh] = (points[fresh] - self.shift) @ self.rotation  # R^T (p - shift)
+
+    def _fit(self, anchor: np.ndarray, now: np.ndarray, threshold: float,
+             min_visible: int) -> tuple[float, np.ndarray] | None:
+        """(turn, shift) most of the points agree on (module doc), or None when fewer than
+        ``min_visible`` agree on any."""
+        turns = [self.turn, 0.0]
+        if self.axis is not None:
+            across = _across(self.axis)
+            a2, p2 = anchor @ across.T, now @ across.T
+            rng = np.random.default_rng(len(anchor))  # deterministic: the same frame gives the same tip
+            i, j = rng.integers(0, len(anchor), (2, self.samples))
+            da, dp = a2[j] - a2[i], p2[j] - p2[i]
+            apart = np.linalg.norm(da, axis=1) >= self.lever
+            turns += list(np.arctan2(da[:, 0] * dp[:, 1] - da[:, 1] * dp[:, 0], (da * dp).sum(axis=1))[apart])
+        rotations = np.stack([self._rotation(t) for t in turns])  # (H, 3, 3)
+        said = now[None] - anchor @ rotations.transpose(0, 2, 1)  # (H, M, 3): each point's shift per turn
+        agree = np.linalg.norm(said - np.median(said, axis=1, keepdims=True), axis=2) <= threshold
+        best = int(np.argmax(agree.sum(axis=1)))  # the first of equals: the current turn, then none
+        inliers = agree[best]
+        if inliers.sum() < min_visible:
+            return None
+        turn = float(turns[best])
+        if self.axis is not None:
+            a2, p2 = a2[inliers], p2[inliers]
+            centred = a2 - a2.mean(axis=0)
+            if np.sqrt((centred**2).sum(axis=1).mean()) >= self.lever:  # spread enough to measure a turn
+                h = centred.T @ (p2 - p2.mean(axis=0))
+                turn = float(np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1]))
+        shift = np.median(now[inliers] - anchor[inliers] @ self._rotation(turn).T, axis=0)
+        return turn, shift
+
+    def _rotation(self, turn: float) -> np.ndarray:
+        return np.eye(3) if self.axis is None else _turn(self.axis, turn)
+
+
+def _across(axis: np.ndarray) -> np.ndarray:
+    """(2, 3) orthonormal e1, e2 across ``axis`` with e1 × e2 = axis (a turn by +θ about the axis is
+    a rotation by +θ in these coordinates)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    return np.stack([e1, np.cross(axis, e1)])
+
+
+def _turn(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation by ``angle`` about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
 
 
 def _middle(surface: np.ndarray) -> np.ndarray:

@@ -115,3 +115,60 @@ def test_an_unknown_tool_roi_adds_nothing() -> None:
 def test_a_bad_band_is_refused() -> None:
     with pytest.raises(ValueError, match="tool_band"):
         FlowConfig(tool_band=0.0)
+
+
+def _turn_about_z(points: np.ndarray, angle: float, centre: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return (points - centre) @ rot.T + centre
+
+
+def test_a_wrist_turning_about_its_own_axis_leaves_the_tip_where_it_is() -> None:
+    # Unscrewing: the wrist turns 0.25 rad a step about the vertical through the fingertips; its points
+    # circle the axis. Translation alone reads that as the hand moving.
+    rng = np.random.default_rng(4)
+    region, points, visible = _hand(rng)
+    turning = ToolPoint.start(0, region, region[:, 2], points, visible, band=0.01, axis=np.array([0.0, 0.0, 1.0]))
+    sliding = ToolPoint.start(0, region, region[:, 2], points, visible, band=0.01)
+    off_axis = points + np.array([0.03, 0.0, 0.0])  # the tracked points sit 3 cm beside the axis
+    for tool in (turning, sliding):
+        tool.anchor[:] = off_axis
+    tip = turning.tip0.copy()
+    for step in range(1, 9):
+        now = _turn_about_z(off_axis, 0.25 * step, tip)
+        for tool in (turning, sliding):
+            tool.update(now, visible, np.zeros(len(points), dtype=bool), threshold=0.012, min_visible=3)
+    assert turning.visible and abs(turning.turn - 2.0) < 1e-9
+    np.testing.assert_allclose(turning.position, tip, atol=1e-9)
+    assert np.linalg.norm(sliding.position - tip) > 0.02 or not sliding.visible
+
+
+def test_a_turn_and_a_move_together_with_outliers() -> None:
+    rng = np.random.default_rng(5)
+    region, points, visible = _hand(rng)
+    tool = ToolPoint.start(0, region, region[:, 2], points, visible, band=0.01, axis=np.array([0.0, 0.0, 1.0]))
+    centre = np.array([0.01, -0.02, 0.25])
+    move = np.array([0.02, 0.01, -0.01])
+    now = _turn_about_z(points, 0.2, centre) + move
+    wrong = rng.choice(len(points), len(points) // 4, replace=False)
+    now[wrong] += rng.uniform(-0.1, 0.1, (len(wrong), 3))  # a quarter of the points lost their way
+    tool.update(now, visible, np.zeros(len(points), dtype=bool), threshold=0.012, min_visible=3)
+    assert tool.visible and abs(tool.turn - 0.2) < 1e-9
+    np.testing.assert_allclose(tool.position, _turn_about_z(tool.tip0[None], 0.2, centre)[0] + move, atol=1e-9)
+    # A new point is anchored in the RoI's t = 0 pose, so the next frame's fit uses it correctly.
+    fresh = np.zeros(len(points), dtype=bool)
+    fresh[wrong[0]] = True
+    tool.update(now, visible, fresh, threshold=0.012, min_visible=3)
+    np.testing.assert_allclose(tool.anchor[wrong[0]], _turn_about_z(now[wrong[0]][None] - move, -0.2, centre)[0],
+                               atol=1e-9)
+
+
+def test_points_too_close_together_cannot_claim_a_turn() -> None:
+    # Three points a few millimetres apart: their turn is noise, so the tip only follows their translation.
+    points = np.array([[0.0, 0.0, 0.3], [0.003, 0.0, 0.3], [0.0, 0.003, 0.3]])
+    region = np.array([[0.0, 0.05, 0.1], [0.0, 0.05, 0.105]])
+    tool = ToolPoint.start(0, region, region[:, 2], points, np.ones(3, dtype=bool), band=0.01, near=0.3,
+                           axis=np.array([0.0, 0.0, 1.0]))
+    now = _turn_about_z(points, 0.5, points.mean(axis=0)) + np.array([0.01, 0.0, 0.0])
+    tool.update(now, np.ones(3, dtype=bool), np.zeros(3, dtype=bool), threshold=0.012, min_visible=3)
+    assert tool.visible and tool.turn == 0.0
