@@ -18,6 +18,11 @@ only the rendered RGB-D frames and the intrinsics. Measured:
   moves the objects, so part of its difference is physical (the gripper starts elsewhere relative
   to them): the same comparison on the true positions of the tracked points ("ideal" columns)
   shows how much.
+* **Turn.** Does the flow see a RoI turn about the table's normal? Per RoI, the twist about the
+  canonical z of its points visible in two consecutive frames (not re-seeded between them), summed
+  over the episode: of the tracked points and of the same points' true positions. A sum of
+  frame-to-frame twists, not the twist since t = 0, so turns of more than half a revolution
+  (bulb_unscrew: 1.25 turns) count whole; the sim's own count (the bulb's ``turned``) is beside it.
 * **Relocation.** With the task's default-variant spec (``flora roi from-sim``); when it fails
   (loudly, as designed) the episode is retried with a spec made from that variant's own
   reference frame, and failing that with ground-truth boxes (an oracle) so tracking is still
@@ -41,6 +46,7 @@ import numpy as np
 
 from flora.eval.results import write_json
 from flora.flow.generator import FlowConfig, FlowGenerator, roi_summaries, summarize_points
+from flora.flow.motion_flow import MotionFlow
 from flora.flow.relocate import RelocationError
 from flora.flow.sim_support import (
     GroundTruthRelocator,
@@ -52,6 +58,7 @@ from flora.flow.sim_support import (
     true_frame_anchors,
     world_frame,
 )
+from flora.potential.primitives import rotation_about_axis
 from flora.sim import TASKS, VARIANTS, make_env
 from flora.sim.scripted import make_policy
 
@@ -144,7 +151,9 @@ def run_episode(
         if tool is not None:
             gripper[tool] = False  # the finger share counts tracked points only
 
-        def record(flow) -> None:
+        previous: dict[str, Any] = {}
+
+        def record(flow, reseeded: np.ndarray) -> None:
             est = gen.point_camera_xyz
             # Where the gripper's visible points are now (the body under their pixel): truth follows a
             # point's body from when it was seeded, so a point sliding from a finger onto the wrist
@@ -184,6 +193,21 @@ def run_episode(
                     "ideal_centre": ideal.centre.tolist(),
                 }
             row["gripper"]["finger_share"] = finger_share
+            # This frame's twist of each RoI over the points seen now and one frame ago (module doc).
+            fresh = np.zeros(len(flow.points), dtype=bool)
+            fresh[reseeded] = True
+            if previous:
+                pairs = flow.visible & previous["visible"] & ~fresh
+                for i, n in enumerate(names):
+                    counted = int((pairs & (roi_of == i)).sum()) >= 3
+                    for key, now, before in (
+                        ("turn_step", flow.points, previous["points"]),
+                        ("ideal_turn_step", true_ideal, previous["ideal"]),
+                    ):
+                        now_flow, before_flow = (MotionFlow(names, flow.counts, p, pairs) for p in (now, before))
+                        row[n][key] = rotation_about_axis(now_flow, before_flow, n, "z") if counted else 0.0
+            previous.update(points=flow.points.copy(), visible=flow.visible.copy(), ideal=true_ideal)
+            row["true_turn"] = float(env.task.turned(env.data)) if hasattr(env.task, "turned") else None
             row["gripper"]["tool_error"] = (
                 None if tool is None or not flow.visible[tool] else float(np.linalg.norm(est[tool] - true_cam[tool]))
             )
@@ -192,7 +216,7 @@ def run_episode(
                 row["gripper"]["ideal_tool"] = true_ideal[tool].tolist()
             frames.append(row)
 
-        record(flow)
+        record(flow, np.zeros(0, dtype=int))
         step = 0
         while True:
             obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
@@ -208,7 +232,7 @@ def run_episode(
                     _pixels(seg.render(env.data), gen.point_pixels[idx]),
                     env.data,
                 )
-            record(flow)
+            record(flow, gen.reseeded)
             if terminated or truncated or (max_steps is not None and step >= max_steps):
                 break
         return {
@@ -262,6 +286,19 @@ def finger_share(episodes: list[dict[str, Any]]) -> dict[str, float]:
         when: float(np.mean([e["frames"][i]["gripper"]["finger_share"] or 0.0 for e in episodes]))
         for when, i in (("first", 0), ("last", -1))
     }
+
+
+def turn_seen(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per RoI and seed: the summed frame-to-frame twist about the canonical z (rad) of the tracked
+    points ("flow") and of their true positions ("ideal"), and the sim's own turn count where it
+    keeps one ("true": the bulb's, else None)."""
+    out: dict[str, Any] = {
+        n: {key: [float(sum(f[n].get(f"{prefix}turn_step", 0.0) for f in e["frames"])) for e in episodes]
+            for key, prefix in (("flow", ""), ("ideal", "ideal_"))}
+        for n in episodes[0]["names"]
+    }
+    out["true"] = [e["frames"][-1]["true_turn"] for e in episodes]
+    return out
 
 
 def _series(frames: list[dict[str, Any]], name: str, key: str) -> np.ndarray:
@@ -356,6 +393,7 @@ def main(argv: list[str] | None = None) -> int:
                 "errors": summarise_errors(eps),
                 "finger_share": finger_share(eps),
                 "tool_error": tool_error(eps),
+                "turn": turn_seen(eps),
                 "relocation_used": [e["relocation"]["used"] for e in eps],
                 "relocation": [e["relocation"] for e in eps],
                 "frame_error": [e["frame_error"] for e in eps],
@@ -404,6 +442,15 @@ def _print_task(task: str, table: dict[str, Any], invariance: dict[str, Any]) ->
         share, tip = row["finger_share"], row["tool_error"]
         print(f"{variant:<10}{cells} {share['first']:.2f}->{share['last']:.2f}  {_fmt(tip['median_cm'], 5)} "
               f"({_fmt(tip['p90_cm'], 5)})  {','.join(row['relocation_used'])}  frame err {frame}")
+    print("-- turn about the table's normal, rad, summed frame to frame: flow / ideal per seed (sim's own count)")
+    for variant, row in table.items():
+        turn = row["turn"]
+        cells = "   ".join(
+            f"{n} " + " ".join(f"{a:+.2f}/{b:+.2f}" for a, b in zip(turn[n]["flow"], turn[n]["ideal"], strict=True))
+            for n in names
+        )
+        true = "" if turn["true"][0] is None else "   (sim " + " ".join(f"{t:+.2f}" for t in turn["true"]) + ")"
+        print(f"{variant:<10}{cells}{true}")
     for variant, comps in invariance.items():
         keys = [k for k in comps[0] if k != "steps_compared"]
         print(
