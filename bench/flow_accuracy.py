@@ -375,8 +375,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--image-size", type=int, default=224)
     parser.add_argument("--max-steps", type=int, default=None, help="cut episodes after this many steps")
     parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    parser.add_argument("--tool-turns", action="store_true", help="the tool point follows the wrist's turn too")
     args = parser.parse_args(argv)
-    config = FlowConfig()
+    config = FlowConfig(tool_turns=args.tool_turns)
     results: dict[str, Any] = {"image_size": args.image_size, "seeds": args.seeds, "config": vars(config), "tasks": {}}
     t_start = time.time()
     for task in args.tasks:

@@ -67,10 +67,11 @@ class StaleFrameError(FlowError):
     """A frame whose stamp is not later than the last processed one; it was ignored."""
 
 
-GENERATOR_VERSION = 4
+GENERATOR_VERSION = 5
 """Bumped when the generator's output changes for the same input and config, so caches of its flows
 (:mod:`flora.eval.flow_cache`) know theirs are stale. 2: the tool point; 3: its tip at t = 0 is the
-middle of the lowest surface, not its mean; 4: the tip follows the RoI's turn about the table's normal."""
+middle of the lowest surface, not its mean; 4: the tip follows the RoI's turn about the table's normal; 5: only
+with ``tool_turns`` (off by default: version 3's tip)."""
 
 
 @dataclass(frozen=True)
@@ -109,10 +110,14 @@ class FlowConfig:
     reseed_box_margin: float = 4.0  # pixels around the visible points' box searched for new seeds
     reseed_exclusion_px: int = 3  # new seeds stay this far (pixels) from other RoIs' visible points
     # The tool point (flora.flow.tool_point): the flow adds the tip of this RoI — a gripper's
-    # fingertips, which LK cannot follow on its own — carried by the RoI's translation and turn; the tip
+    # fingertips, which LK cannot follow on its own — carried by the RoI's translation; the tip
     # at t = 0 is the middle of its lowest surface, ``tool_band`` metres thick ("": no tool point).
     tool_roi: str = "gripper"
     tool_band: float = 0.01
+    # And by its turn about the table's normal, for a task whose wrist turns (unscrewing). Off by
+    # default: where the wrist never turns, the turn read from tracked points is noise that adds up
+    # (a Meta-World Sawyer 30-70 degrees round on button-press-topdown; flora.flow.tool_point).
+    tool_turns: bool = False
     # Track on the colour image with the table blanked out (it is known from t=0 and static): an
     # LK window straddling an object's outline then follows the object, not the table behind it.
     suppress_table: bool = True
@@ -443,7 +448,7 @@ class FlowGenerator:
             with np.errstate(invalid="ignore"):
                 heights = plane.height(region)
             self._episode.tool = ToolPoint.start(ti, region, heights, xyz[members], visible[members], cfg.tool_band,
-                                                 axis=plane.normal)
+                                                 axis=plane.normal if self.config.tool_turns else None)
         return self._flow()
 
     # --- t > 0 -------------------------------------------------------------------------------------

@@ -172,3 +172,34 @@ def test_points_too_close_together_cannot_claim_a_turn() -> None:
     now = _turn_about_z(points, 0.5, points.mean(axis=0)) + np.array([0.01, 0.0, 0.0])
     tool.update(now, np.ones(3, dtype=bool), np.zeros(3, dtype=bool), threshold=0.012, min_visible=3)
     assert tool.visible and tool.turn == 0.0
+
+
+def test_a_hand_that_does_not_turn_reads_no_turn_through_noise_and_sliding_points() -> None:
+    # Tracking noise (2 mm a frame) and points sliding slowly over the hand make small twists every
+    # frame; the tip must not add them up into a turn.
+    rng = np.random.default_rng(6)
+    region, points, visible = _hand(rng)
+    tool = ToolPoint.start(0, region, region[:, 2], points, visible, band=0.01, axis=np.array([0.0, 0.0, 1.0]))
+    base = points.copy()
+    sliding = rng.choice(len(points), 4, replace=False)
+    centre = base[:, :2].mean(axis=0)
+    tangent = np.column_stack([-(base[sliding, 1] - centre[1]), base[sliding, 0] - centre[0]])
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    hand = np.zeros(3)
+    for _ in range(150):
+        hand += rng.normal(0.0, 0.004, 3)  # the hand wanders without turning
+        base[sliding, :2] += 0.001 * tangent  # a millimetre a frame round the hand, always the same way
+        seen = base + hand + rng.normal(0.0, 0.002, base.shape)
+        tool.update(seen, visible, np.zeros(len(points), dtype=bool), threshold=0.012, min_visible=3)
+    assert abs(tool.turn) < 0.05
+    np.testing.assert_allclose(tool.position, tool.tip0 + hand, atol=0.01)
+
+
+
+def test_the_generator_turns_the_tip_only_when_asked() -> None:
+    scene = two_object_scene()
+    for turns in (False, True):
+        gen = FlowGenerator(scene.spec(), FlowConfig(points_per_roi=64, tool_roi="object", tool_turns=turns))
+        gen.start(*scene.render(), K, 0)
+        tool = gen._ep().tool
+        assert tool is not None and (tool.axis is not None) == turns
