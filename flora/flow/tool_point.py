@@ -25,8 +25,8 @@ with a full 3-D rigid fit from a few points on the wrist, a tilt error of a few 
 tip, 10–15 cm below, by up to 25 cm (box_open view1); a turn about the vertical moves the tip only
 by its horizontal offset from the points, and a wrist turning about its own axis (a bulb being
 unscrewed, 0.25 rad a step) is what it must follow — translation alone read the wrist's points
-circling the axis as the hand moving (bulb_unscrew default: tip error p90 8.5 cm translation-only,
-3.1 cm with the turn; box_open, which does not turn, unchanged: ``bench/flow_accuracy.py``, seed 1).
+circling the axis as the hand moving (bulb_unscrew default, seed 1: tip error median 4.1, p90
+9.1 cm translation-only; 1.9 and 3.1 cm with the turn; ``bench/flow_accuracy.py``).
 But where the wrist never turns the turn is noise — tracking jitter, points sliding over the hand,
 fingers opening seen at a slant — and the hypotheses follow it: a Meta-World Sawyer, whose wrist
 cannot turn, read 30–70° on button-press-topdown. Neither summing the turn frame to frame with a
