@@ -17,9 +17,9 @@ the colour image with the table blanked out (``suppress_table``): the table is s
 from t = 0, and without its texture an LK window on an object's outline follows the object.
 
 The RoI named ``tool_roi`` (the gripper) gets one more point after its tracked ones: its tip,
-found at t = 0 and carried by the RoI's translation and turn about the table's normal
-(:mod:`flora.flow.tool_point`), because LK cannot hold a point on a finger a few pixels wide;
-``tool_point_index`` says where it is.
+found at t = 0 and carried by the RoI's translation (and, with ``tool_turns``, its turn about the
+table's normal; :mod:`flora.flow.tool_point`), because LK cannot hold a point on a finger a few
+pixels wide; ``tool_point_index`` says where it is.
 
 Per point, ``visible`` is True when the point was tracked in this frame with a depth reading and
 passed the gates. A point that is not visible keeps its last known position (never a made-up
