@@ -198,13 +198,13 @@ def run_episode(
             fresh[reseeded] = True
             if previous:
                 pairs = flow.visible & previous["visible"] & ~fresh
-                for i, n in enumerate(names):
-                    counted = int((pairs & (roi_of == i)).sum()) >= 3
-                    for key, now, before in (
-                        ("turn_step", flow.points, previous["points"]),
-                        ("ideal_turn_step", true_ideal, previous["ideal"]),
-                    ):
-                        now_flow, before_flow = (MotionFlow(names, flow.counts, p, pairs) for p in (now, before))
+                for key, now, before in (
+                    ("turn_step", flow.points, previous["points"]),
+                    ("ideal_turn_step", true_ideal, previous["ideal"]),
+                ):
+                    now_flow, before_flow = (MotionFlow(names, flow.counts, p, pairs) for p in (now, before))
+                    for i, n in enumerate(names):
+                        counted = int((pairs & (roi_of == i)).sum()) >= 3
                         row[n][key] = rotation_about_axis(now_flow, before_flow, n, "z") if counted else 0.0
             previous.update(points=flow.points.copy(), visible=flow.visible.copy(), ideal=true_ideal)
             row["true_turn"] = float(env.task.turned(env.data)) if hasattr(env.task, "turned") else None

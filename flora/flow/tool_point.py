@@ -96,7 +96,7 @@ class ToolPoint:
     @property
     def rotation(self) -> np.ndarray:
         """(3, 3) the RoI's turn since t = 0."""
-        return np.eye(3) if self.axis is None else _turn(self.axis, self.turn)
+        return self._rotation(self.turn)
 
     @property
     def position(self) -> np.ndarray:
@@ -123,8 +123,9 @@ class ToolPoint:
              min_visible: int) -> tuple[float, np.ndarray] | None:
         """(turn, shift) most of the points agree on (module doc), or None when fewer than
         ``min_visible`` agree on any."""
-        turns = [self.turn, 0.0]
+        turns = [self.turn]  # without an axis this stays 0: translation only
         if self.axis is not None:
+            turns.append(0.0)
             across = _across(self.axis)
             a2, p2 = anchor @ across.T, now @ across.T
             rng = np.random.default_rng(len(anchor))  # deterministic: the same frame gives the same tip
