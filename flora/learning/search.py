@@ -5,9 +5,10 @@ For ``iterations`` rounds the proposer returns ``candidates`` programs φ_k (eac
 by GP-UCB (:func:`flora.learning.bo.maximize_ucb`, warm-started at θ_k; J is the paper's *sum* over
 the training trajectories), then the candidate is scored on the whole demonstration set,
 ``v_k = J(φ_k, θ*_k; D_demo)`` (reported as a mean per trajectory so sets of different sizes
-compare), and on the validation split alone. The top-m candidates by v_k so far form the
-reflection set handed to the proposer next round (best first, with per-term and per-stage scores
-and a short description of their potential curves); the best candidate ever seen is kept
+compare), and on the validation split alone. The top-m candidates so far, in the selection's
+order (reach gate first, then v_k; below), form the reflection set handed to the proposer next
+round (best first, with per-term and per-stage scores and a short description of their potential
+curves); the best candidate ever seen is kept
 (Algorithm 1's ``v_best``) and returned.
 
 Selection value (a deviation from the paper, on by default): v_k is averaged with J on altered
@@ -456,7 +457,7 @@ def run_search(proposer: Proposer, spec: TaskSpec, train: Sequence[LabelledDemo]
     seen: set[str] = set()
     t_start = time.perf_counter()
     for it in range(config.iterations):
-        reflection = [c.scored() for c in _top(history, config.top_m)]
+        reflection = [c.scored() for c in _top(history, config.top_m, config)]
         context = ProposalContext(spec=spec, language=language, primitives=primitives, iteration=it,
                                   reflection=reflection, seen_sources=frozenset(seen))
         programs, stats = proposer.propose(context, config.candidates, rng)
@@ -496,6 +497,13 @@ def _rank(record: CandidateRecord, config: SearchConfig) -> tuple[bool, float]:
     return passes_reach_gate(record, config), record.value
 
 
-def _top(history: Sequence[CandidateRecord], m: int) -> list[CandidateRecord]:
+def _top(history: Sequence[CandidateRecord], m: int, config: SearchConfig) -> list[CandidateRecord]:
+    """The reflection set: the m best in the selection's order (within the reach gate first).
+
+    By value alone, candidates the selection will never choose crowd out those it would, and the
+    proposer spends its rounds mutating them (measured on peg_insert: all three were reaches to
+    17 cm, reach gain 0.60, and the one within the gate that won had a nonsense insert stage that no
+    round refined).
+    """
     ok = [r for r in history if math.isfinite(r.value)]
-    return sorted(ok, key=lambda r: -r.value)[:m]
+    return sorted(ok, key=lambda r: _rank(r, config), reverse=True)[:m]

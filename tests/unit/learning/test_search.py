@@ -212,3 +212,14 @@ def test_the_selection_prefers_a_reach_within_the_gate_over_a_higher_value(split
     alone = run_search(FixedProposer([HEIGHT_ONLY]), synthetic.spec(), train, val,
                        SearchConfig(**base, reach_check_max=0.5), progress=False)
     assert alone.best.program.name == "height_only"
+
+
+def test_the_reflection_set_is_in_the_selections_order(splits) -> None:
+    """The next round refines what the selection would choose: a reach within the gate comes first."""
+    train, val = splits
+    base = dict(iterations=2, candidates=2, bo_budget=1, bo_initial_points=1, top_m=1, reach_check_offset=0.20,
+                reach_check_roi="hand", reach_check_weight=0.0, invariance_scales=(), invariance_late_start=0.0)
+    for gate, first in ((1.0, "height_only"), (0.5, "distance")):
+        proposer = RecordingProposer(FixedProposer([HEIGHT_ONLY, DISTANCE]))
+        run_search(proposer, synthetic.spec(), train, val, SearchConfig(**base, reach_check_max=gate), progress=False)
+        assert [c.program.name for c in proposer.contexts[1].reflection] == [first]
