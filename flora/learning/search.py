@@ -8,8 +8,7 @@ the training trajectories), then the candidate is scored on the whole demonstrat
 compare), and on the validation split alone. The top-m candidates so far, in the selection's
 order (reach gate first, then v_k; below), form the reflection set handed to the proposer next
 round (best first, with per-term and per-stage scores and a short description of their potential
-curves); the best candidate ever seen is kept
-(Algorithm 1's ``v_best``) and returned.
+curves); the best candidate ever seen is kept (Algorithm 1's ``v_best``) and returned.
 
 Selection value (a deviation from the paper, on by default): v_k is averaged with J on altered
 copies of D_demo — *scaled* by 0.85 and 1.15 about the canonical frame's origin
