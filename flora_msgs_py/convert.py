@@ -55,6 +55,7 @@ def flow_state_fields(flow: MotionFlow, stamp_ns: int, episode: int, step: int, 
         "counts": [int(c) for c in flow.counts],
         "points": _floats(flow.points),
         "visible": [int(v) for v in flow.visible],
+        "centres": [] if flow.centres is None else _floats(flow.centres),
     }
 
 
@@ -64,12 +65,18 @@ def motion_flow_from_msg(msg: Any) -> MotionFlow:
     if points.size % 3:
         raise ValueError(f"FlowState.points has {points.size} values, not a multiple of 3")
     visible = np.frombuffer(bytes(msg.visible), dtype=np.uint8) if msg.visible is not None else []
+    # Bags recorded before FlowState had centres decode without the field.
+    raw = getattr(msg, "centres", None)
+    centres = np.asarray([] if raw is None else raw, dtype=np.float64)
+    if centres.size and centres.size != 3 * len(msg.names):
+        raise ValueError(f"FlowState.centres has {centres.size} values for {len(msg.names)} RoIs")
     return MotionFlow(
         names=tuple(msg.names),
         counts=np.asarray(msg.counts, dtype=np.int64),
         points=points.reshape(-1, 3),
         visible=np.asarray(visible, dtype=bool),
         canonical_frame_id=str(msg.canonical_frame_id),
+        centres=centres.reshape(-1, 3) if centres.size else None,
     )
 
 

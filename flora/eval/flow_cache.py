@@ -43,6 +43,7 @@ def save_demo_npz(demo: Demo, method: str, path: Path, fingerprint: str | None =
     np.savez_compressed(
         tmp, names=np.array(f0.names), counts=f0.counts, frame=np.array(f0.canonical_frame_id),
         points=np.stack([f.points for f in demo.flows]), visible=np.stack([f.visible for f in demo.flows]),
+        centres=np.stack([np.full((len(f.names), 3), np.nan) if f.centres is None else f.centres for f in demo.flows]),
         successes=demo.successes, stamps=demo.stamps_ns, stages=stages, progress=progress,
         method=np.array(method), bag=np.array(str(demo.bag)), source=np.array(demo.flow_source),
         fingerprint=np.array(fingerprint or flow_fingerprint()))
@@ -59,8 +60,9 @@ def load_demo_npz(path: Path, fingerprint: str | None = None) -> tuple[Demo, str
     if made_by != (fingerprint or flow_fingerprint()):
         return None
     names = tuple(str(n) for n in z["names"])
-    flows = tuple(MotionFlow(names, z["counts"], p, v, str(z["frame"])) for p, v in zip(z["points"], z["visible"],
-                                                                                        strict=True))
+    centres = z["centres"] if "centres" in z.files else [None] * len(z["points"])
+    flows = tuple(MotionFlow(names, z["counts"], p, v, str(z["frame"]), None if c is None or np.isnan(c).all() else c)
+                  for p, v, c in zip(z["points"], z["visible"], centres, strict=True))
     stages = z["stages"] if np.any(z["stages"] >= 0) else None
     progress = z["progress"] if np.all(np.isfinite(z["progress"])) else None
     source = str(z["source"]) if "source" in z.files else "generator"

@@ -19,7 +19,9 @@ from t = 0, and without its texture an LK window on an object's outline follows 
 The RoI named ``tool_roi`` (the gripper) gets one more point after its tracked ones: its tip,
 found at t = 0 and carried by the RoI's translation (and, with ``tool_turns``, its turn about the
 table's normal; :mod:`flora.flow.tool_point`), because LK cannot hold a point on a finger a few
-pixels wide; ``tool_point_index`` says where it is.
+pixels wide; ``tool_point_index`` says where it is. Every RoI also gets a carried centre
+(``MotionFlow.centres``, :mod:`flora.flow.carried_centre`): the middle of its t = 0 extent moved by what its
+points say it moved, so which surfaces the camera sees does not move it.
 
 Per point, ``visible`` is True when the point was tracked in this frame with a depth reading and
 passed the gates. A point that is not visible keeps its last known position (never a made-up
@@ -45,6 +47,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import cv2
 import numpy as np
@@ -52,6 +55,7 @@ from scipy.ndimage import maximum_filter
 
 from flora.flow.camera import CameraIntrinsics, clean_depth, lift, lift_image, project
 from flora.flow.canonical import CanonicalFrame, Plane, build_frame, fit_plane
+from flora.flow.carried_centre import CarriedCentre
 from flora.flow.motion_flow import MotionFlow
 from flora.flow.relocate import Relocator, RoiLocation, SiftRelocator, check_rgb
 from flora.flow.roi import Box, RoiSpec, pixel_owner
@@ -67,11 +71,11 @@ class StaleFrameError(FlowError):
     """A frame whose stamp is not later than the last processed one; it was ignored."""
 
 
-GENERATOR_VERSION = 5
+GENERATOR_VERSION = 6
 """Bumped when the generator's output changes for the same input and config, so caches of its flows
 (:mod:`flora.eval.flow_cache`) know theirs are stale. 2: the tool point; 3: its tip at t = 0 is the
 middle of the lowest surface, not its mean; 4: the tip follows the RoI's turn about the table's normal; 5: only
-with ``tool_turns`` (off by default: version 3's tip)."""
+with ``tool_turns`` (off by default: version 3's tip); 6: each RoI's carried centre."""
 
 
 @dataclass(frozen=True)
@@ -209,6 +213,7 @@ class _Episode:
     seeded_at: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     reseeded: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     tool: ToolPoint | None = None  # the tool RoI's tip, added to the flow after that RoI's points
+    centres: list[CarriedCentre | None] | None = None  # per RoI, in the canonical frame; None before t = 0's flow
 
     def tool_index(self) -> int | None:
         """Where the tool point sits in the flow (right after its RoI's tracked points); None: no tool point."""
@@ -449,6 +454,7 @@ class FlowGenerator:
                 heights = plane.height(region)
             self._episode.tool = ToolPoint.start(ti, region, heights, xyz[members], visible[members], cfg.tool_band,
                                                  axis=plane.normal if self.config.tool_turns else None)
+        self._carry_centres()
         return self._flow()
 
     # --- t > 0 -------------------------------------------------------------------------------------
@@ -476,6 +482,7 @@ class FlowGenerator:
             fresh[ep.reseeded] = True
             ep.tool.update(ep.xyz[members], ep.visible[members], fresh[members], self.config.rigidity_threshold,
                            self.config.min_visible)
+        self._carry_centres()
         return self._flow()
 
     def _gate(self, ep: _Episode, state: TrackState, stamp_ns: int, rgb: np.ndarray) -> np.ndarray:
@@ -656,7 +663,8 @@ class FlowGenerator:
         with np.errstate(invalid="ignore"):
             return (plane.height(pts) >= self.config.min_height).reshape(depth.shape) & np.isfinite(depth)
 
-    def _flow(self) -> MotionFlow:
+    def _flow_points(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The flow's (N, 3) canonical points, (N,) visibility and (R,) counts, the tool point included."""
         ep = self._ep()
         names = self.spec.names
         counts = np.bincount(ep.roi_of_point, minlength=len(names))
@@ -675,12 +683,34 @@ class FlowGenerator:
         if ep.tool is not None:
             counts[ep.tool.roi] += 1  # counts is bincount's own array
             xyz, visible = ep.with_tool(xyz, ep.tool.position), ep.with_tool(visible, ep.tool.visible)
+        return ep.frame.to_canonical(xyz), visible.copy(), counts
+
+    def _carry_centres(self) -> None:
+        """Start (t = 0) or move (t > 0) each RoI's carried centre (:mod:`flora.flow.carried_centre`)."""
+        ep = self._ep()
+        points, visible, counts = self._flow_points()
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        if ep.centres is None:
+            ep.centres = [CarriedCentre.start(points[a:b], visible[a:b]) for a, b in pairwise(offsets)]
+            return
+        fresh = np.zeros(len(ep.roi_of_point), dtype=bool)
+        fresh[ep.reseeded] = True
+        fresh = ep.with_tool(fresh, False)
+        for centre, (a, b) in zip(ep.centres, pairwise(offsets), strict=True):
+            if centre is not None:
+                centre.update(points[a:b], visible[a:b], fresh[a:b], self.config.min_visible)
+
+    def _flow(self) -> MotionFlow:
+        ep = self._ep()
+        points, visible, counts = self._flow_points()
+        nan = np.full(3, np.nan)
         return MotionFlow(
-            names=names,
+            names=self.spec.names,
             counts=counts,
-            points=ep.frame.to_canonical(xyz),
-            visible=visible.copy(),
+            points=points,
+            visible=visible,
             canonical_frame_id=ep.frame.frame_id,
+            centres=np.stack([nan if c is None else c.position for c in ep.centres]),
         )
 
 

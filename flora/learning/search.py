@@ -258,8 +258,8 @@ def scaled_demos(demos: Sequence[LabelledDemo], factor: float) -> list[LabelledD
     """
     out = []
     for d in demos:
-        flows = tuple(MotionFlow(f.names, f.counts, f.points * factor, f.visible, f.canonical_frame_id)
-                      for f in d.demo.flows)
+        flows = tuple(MotionFlow(f.names, f.counts, f.points * factor, f.visible, f.canonical_frame_id,
+                                 None if f.centres is None else f.centres * factor) for f in d.demo.flows)
         out.append(LabelledDemo(replace(d.demo, flows=flows), d.labels))
     return out
 
@@ -304,7 +304,10 @@ def sideways_reach_flows(d: LabelledDemo, gripper: str, offset: np.ndarray) -> l
         i = f.names.index(gripper)
         start = int(np.sum(f.counts[:i]))
         points[start:start + int(f.counts[i])] += offset * (t / (first - 1))
-        out.append(MotionFlow(f.names, f.counts, points, f.visible, f.canonical_frame_id))
+        centres = None if f.centres is None else np.array(f.centres, dtype=float, copy=True)
+        if centres is not None:
+            centres[i] += offset * (t / (first - 1))
+        out.append(MotionFlow(f.names, f.counts, points, f.visible, f.canonical_frame_id, centres))
     return out
 
 

@@ -11,6 +11,9 @@ Conventions shared by every flow primitive:
   whose ``z`` axis points up (so ``height`` is ``z`` and "horizontal" is the ``x``–``y`` plane).
 * ``roi`` is an RoI name from the task's RoI spec (``"gripper"``, ``"object"``, ``"target"``, ...).
   An unknown name raises ``KeyError``; an RoI with no points raises ``ValueError``.
+* **Position.** A RoI's position (``centroid`` and everything built on it) is its carried centre
+  when the flow has one (the generator's flows do): the middle of its visible keypoints' t = 0 extent,
+  moved since by the motion its keypoints agree on. Otherwise:
 * **Occlusion.** A RoI's position is computed from its *visible* keypoints. When none is visible in
   a frame, the primitives fall back to all of the RoI's keypoints, which hold the tracker's last
   estimate for occluded points (the flow always carries every keypoint, visible or not). Keypoints
@@ -153,19 +156,23 @@ def _out(value: Any) -> Any:
 
 
 def centroid(o: MotionFlow, roi: str) -> np.ndarray:
-    """Position of a RoI: the per-axis median of its visible keypoints, shape (3,), metres.
+    """Position of a RoI, shape (3,), metres: its carried centre when the flow has one, else the
+    per-axis median of its visible keypoints.
 
-    The median (not the mean) keeps a few mistracked points from dragging the position. When no
+    The carried centre is the middle of the RoI's t = 0 extent moved by its own points' motion, so it
+    does not shift when the camera comes to see other surfaces of the object (``MotionFlow``). The
+    median (not the mean) keeps a few mistracked points from dragging the position. When no
     keypoint is visible it falls back to all keypoints (the tracker's last estimates), so an
     occluded RoI stays where it was last seen.
     """
-    return _median_rows(_tracked_points(o, roi))
+    centre = _check_flow(o).centre(roi)
+    return centre if centre is not None else _median_rows(_tracked_points(o, roi))
 
 
 def roi_points(o: MotionFlow, roi: str) -> np.ndarray:
     """The RoI's keypoints used for its position, shape (n, 3), metres (a copy, safe to modify).
 
-    Visible finite keypoints, or all finite ones when none is visible (same rule as ``centroid``).
+    Visible finite keypoints, or all finite ones when none is visible (the rule of ``centroid``'s median).
     For custom geometry beyond the other primitives; n >= 1.
     """
     return _tracked_points(o, roi).copy()

@@ -28,6 +28,7 @@ def example_fields() -> dict[str, dict]:
     flow = MotionFlow.from_groups(
         {"gripper": rng.normal(size=(5, 3)), "object": rng.normal(size=(4, 3)), "target": rng.normal(size=(2, 3))},
         visible={"gripper": [1, 1, 0, 1, 1], "object": [1, 0, 0, 1], "target": [1, 1]},
+        centres={"gripper": np.array([0.25, -0.5, 0.125]), "object": np.array([0.5, 0.75, -0.25])},
     )
     return {
         "flora_msgs/msg/FlowState": convert.flow_state_fields(flow, STAMP, 4, 17, "camera_color_optical_frame"),
@@ -69,6 +70,8 @@ def assert_fields_equal(actual: object, expected: object, path: str = "") -> Non
         assert len(actual) == len(expected), path
         for i, (a, e) in enumerate(zip(actual, expected, strict=True)):
             assert_fields_equal(a, e, f"{path}[{i}]")
+    elif isinstance(expected, float) and math.isnan(expected):
+        assert math.isnan(float(actual)), (path, actual, expected)
     elif isinstance(expected, float):
         assert math.isclose(float(actual), expected, rel_tol=1e-6, abs_tol=1e-7), (path, actual, expected)
     else:
@@ -135,7 +138,20 @@ def test_flow_state_converts_back_to_the_same_motion_flow() -> None:
     assert flow.counts.tolist() == [5, 4, 2]
     assert flow.roi_visible("object").tolist() == [True, False, False, True]
     np.testing.assert_allclose(flow.points.reshape(-1), fields["points"], rtol=1e-6)
+    np.testing.assert_array_equal(flow.centre("object"), [0.5, 0.75, -0.25])
+    assert flow.centre("target") is None  # carried as NaN: this RoI has none
     assert convert.stamp_ns_of(msg) == STAMP
+
+
+def test_a_flow_state_without_centres_reads_as_a_flow_without_them() -> None:
+    # What a bag recorded before FlowState had centres decodes to: no such attribute.
+    fields = dict(example_fields()["flora_msgs/msg/FlowState"])
+    del fields["centres"]
+    msg = type("OldFlowState", (), {**fields, "header": None})()
+    assert convert.motion_flow_from_msg(msg).centres is None
+    fields["centres"] = [0.0] * 4
+    with pytest.raises(ValueError, match="centres has 4 values for 3 RoIs"):
+        convert.motion_flow_from_msg(type("BadFlowState", (), fields)())
 
 
 def test_schema_text_names_missing_types() -> None:

@@ -15,8 +15,8 @@ from flora.learning.dataset import Demo
 
 def _demo() -> Demo:
     rng = np.random.default_rng(0)
-    flows = tuple(MotionFlow(("gripper", "object"), np.array([3, 2]), rng.normal(size=(5, 3)), np.ones(5, bool))
-                  for _ in range(4))
+    flows = tuple(MotionFlow(("gripper", "object"), np.array([3, 2]), rng.normal(size=(5, 3)), np.ones(5, bool),
+                             centres=rng.normal(size=(2, 3))) for _ in range(4))
     return Demo(bag=Path("ep.mcap"), flows=flows, successes=np.array([0, 0, 1, 1], bool),
                 stamps_ns=np.arange(4, dtype=np.int64) * 100, oracle_progress=np.linspace(0, 1, 4))
 
@@ -27,6 +27,7 @@ def test_a_flow_from_this_generator_loads_back_exactly(tmp_path: Path) -> None:
     loaded, method = load_demo_npz(tmp_path / "ep.flow.npz")
     assert method == "default spec" and loaded.length == demo.length
     np.testing.assert_array_equal(loaded.flows[2].points, demo.flows[2].points)
+    np.testing.assert_array_equal(loaded.flows[2].centres, demo.flows[2].centres)
     np.testing.assert_array_equal(loaded.oracle_progress, demo.oracle_progress)
 
 

@@ -12,3 +12,6 @@ uint32[] counts
 float32[] points
 # 1 where the point was tracked in this frame, 0 where it is occluded or lost.
 uint8[] visible
+# Per RoI, three values (x, y, z), metres: the middle of its t = 0 extent carried by its points' motion
+# (flora/flow/carried_centre.py); NaN for an RoI without one; empty when the flow carries none.
+float32[] centres
