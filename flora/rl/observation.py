@@ -6,8 +6,10 @@ both call :func:`build_observation`, so the two can never drift apart.
 
 Per RoI (in the order of ``roi_names``), :func:`flow_features` gives 7 numbers:
 
-- the centroid of its visible points (3, metres, canonical frame),
-- that centroid minus the RoI's centroid in the episode's first frame o_0 (3): the motion so far,
+- its position (3, metres, canonical frame): the ``centroid`` primitive's, so the same position
+  the reward program reads (the flow's carried centre, which does not move when the camera comes
+  to see other faces of an object; the median of the visible points for a flow without one),
+- that position minus the RoI's position in the episode's first frame o_0 (3): the motion so far,
 - the fraction of its points that are visible (1).
 
 TRAP: an RoI with no visible point has no centroid. Its 6 position numbers are then 0 and its
@@ -22,6 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from flora.flow.motion_flow import MotionFlow
+from flora.potential.primitives import centroid
 
 __all__ = ["FEATURES_PER_ROI", "build_observation", "flow_features"]
 
@@ -33,7 +36,7 @@ def _centroid(flow: MotionFlow, name: str) -> tuple[np.ndarray | None, float]:
     visible = flow.roi_visible(name)
     if visible.size == 0 or not visible.any():
         return None, 0.0
-    return flow.roi_points(name, visible_only=True).mean(axis=0), float(visible.mean())
+    return centroid(flow, name), float(visible.mean())
 
 
 def flow_features(flow: MotionFlow, roi_names: Sequence[str], first: MotionFlow | None = None) -> np.ndarray:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from flora.flow.motion_flow import MotionFlow
+from flora.potential.primitives import centroid
 from flora.rl.demos import DemoEpisode, demo_buffer
 from flora.rl.observation import FEATURES_PER_ROI, build_observation, flow_features
 from flora.rl.replay import TRANSITION_KEYS, ReplayBuffer, sample_mixed
@@ -115,8 +117,10 @@ def test_flow_features_centroid_motion_and_occlusion() -> None:
     feats = flow_features(now, ["lid", "box"], first).reshape(2, FEATURES_PER_ROI)
     np.testing.assert_allclose(feats[0, 3:6], [0.0, 0.0, 0.05], atol=1e-6)
     np.testing.assert_allclose(feats[1, 3:6], 0.0, atol=1e-6)
-    np.testing.assert_allclose(feats[0, :3], now.roi_points("lid").mean(axis=0), atol=1e-6)
+    np.testing.assert_allclose(feats[0, :3], centroid(now, "lid"), atol=1e-6)  # the reward's position
     assert feats[0, 6] == 1.0
+    carried = MotionFlow(now.names, now.counts, now.points, now.visible, centres=np.array([[0.5, 0.5, 0.5], [1, 1, 1]]))
+    np.testing.assert_allclose(flow_features(carried, ["lid"], first)[:3], [0.5, 0.5, 0.5])
 
     hidden = flow_features(occluded(now, "lid"), ["lid", "box"], first).reshape(2, FEATURES_PER_ROI)
     np.testing.assert_array_equal(hidden[0], 0.0)  # no centroid: zeros and visible fraction 0, never NaN
