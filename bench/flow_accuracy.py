@@ -10,14 +10,19 @@ only the rendered RGB-D frames and the intrinsics. Measured:
   frame is rigid, so distances are the same there). Reported: median and p90 over frames.
 * **Cross-variant invariance.** The canonical-frame RoI centroids of the same seed under
   ``position2`` and ``view1`` against ``default``, step by step (truncated to the shorter
-  episode): median distance per RoI, and of the gripper's tool point (one physical point, so the
-  faces a camera happens to sample do not move it). Also the gripper→object distance, a relative quantity that
-  needs no frame, and each RoI's displacement o_t - o_0 (the motion since the first frame, which
-  does not depend on which faces of a body the camera samples). ``view1`` moves only the camera,
+  episode): median distance per RoI — of its median centroid, of its extent centre, of its carried
+  centre (the flow's ``centres``: the middle of the t = 0 extent moved by the points' own motion) — and of the
+  gripper's tool point (one physical point, so the faces a camera happens to sample do not move
+  it). Also the gripper→object distance, a relative quantity that needs no frame, and each RoI's
+  displacement o_t - o_0 of the median and of the carried centre (the motion since the first
+  frame; the median's moves when the camera comes to see other faces of a body, the carried
+  centre's should not). ``view1`` moves only the camera,
   so the scene — and with it the ideal canonical flow — is identical to ``default``; ``position2``
   moves the objects, so part of its difference is physical (the gripper starts elsewhere relative
   to them): the same comparison on the true positions of the tracked points ("ideal" columns)
-  shows how much.
+  shows how much. The carried centre's ideal column is the ideal median's (a point carried by a
+  multi-body RoI's motion has no defined truth); under ``view1``, where the scene is the same, its
+  flow column alone is the error.
 * **Turn.** Does the flow see a RoI turn about the table's normal? Per RoI, the twist about the
   canonical z of its points visible in two consecutive frames (not re-seeded between them), summed
   over the episode: of the tracked points and of the same points' true positions. A sum of
@@ -189,6 +194,7 @@ def run_episode(
                     "purity": purity,
                     "centroid": seen.centroid.tolist(),
                     "centre": seen.centre.tolist(),
+                    "carried": (flow.centre(n) if flow.centre(n) is not None else np.full(3, np.nan)).tolist(),
                     "ideal_centroid": ideal.centroid.tolist(),
                     "ideal_centre": ideal.centre.tolist(),
                 }
@@ -336,12 +342,17 @@ def compare(base: dict[str, Any], other: dict[str, Any], object_roi: str) -> dic
         # Only steps where the RoI is tracked in both episodes: a lost RoI's last known place is a
         # flag, not a measurement.
         both = np.array([b[name]["roi_visible"] and o[name]["roi_visible"] for b, o in zip(fb, fo, strict=True)])
-        for key in ("centroid", "centre", "displacement"):
-            source = "centroid" if key == "displacement" else key
-            series = {(kind, which): _series(frames, name, f"{prefix}{source}")
-                      for kind, prefix in (("flow", ""), ("ideal", "ideal_"))
+        # (row key, the flow's quantity, its ideal, relative to t = 0). The carried centre's ideal is
+        # the ideal median's: the truth of a point carried by a multi-body RoI's motion is not defined.
+        for key, source, ideal, relative in (("centroid", "centroid", "centroid", False),
+                                             ("centre", "centre", "centre", False),
+                                             ("carried", "carried", "centroid", False),
+                                             ("displacement", "centroid", "centroid", True),
+                                             ("carried displacement", "carried", "centroid", True)):
+            series = {(kind, which): _series(frames, name, field)
+                      for kind, field in (("flow", source), ("ideal", f"ideal_{ideal}"))
                       for which, frames in (("b", fb), ("o", fo))}
-            if key == "displacement":  # the motion since the first frame: o_t - o_0 of the RoI's centroid
+            if relative:  # the motion since the first frame: o_t - o_0
                 series = {k: v - v[0] for k, v in series.items()}
             out.setdefault(name, {})[key] = _difference(
                 series["flow", "b"], series["flow", "o"], series["ideal", "b"], series["ideal", "o"], both
@@ -353,17 +364,18 @@ def compare(base: dict[str, Any], other: dict[str, Any], object_roi: str) -> dic
         seen = np.isfinite(flow_b).all(axis=1) & np.isfinite(flow_o).all(axis=1)
         out["gripper"]["tool point"] = _difference(flow_b, flow_o, ideal_b, ideal_o, seen)
     # A relative quantity needs no frame at all: the gripper-object distance over time.
-    dist = {}
     both = np.array(
         [all(f[r]["roi_visible"] for f in (b, o) for r in ("gripper", object_roi)) for b, o in zip(fb, fo, strict=True)]
     )
-    for label, key in (("flow", "centroid"), ("ideal", "ideal_centroid")):
-        for which, frames in (("b", fb), ("o", fo)):
-            dist[label + which] = np.linalg.norm(_series(frames, "gripper", key) - _series(frames, object_roi, key),
-                                                 axis=1)
-    out[f"gripper-{object_roi} distance"] = {
-        "centroid": _difference(dist["flowb"], dist["flowo"], dist["idealb"], dist["idealo"], both)
-    }
+    out[f"gripper-{object_roi} distance"] = {}
+    for source in ("centroid", "carried"):
+        dist = {}
+        for label, key in (("flow", source), ("ideal", "ideal_centroid")):
+            for which, frames in (("b", fb), ("o", fo)):
+                dist[label + which] = np.linalg.norm(
+                    _series(frames, "gripper", key) - _series(frames, object_roi, key), axis=1)
+        out[f"gripper-{object_roi} distance"][source] = _difference(
+            dist["flowb"], dist["flowo"], dist["idealb"], dist["idealo"], both)
     return out
 
 
