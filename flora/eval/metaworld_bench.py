@@ -69,7 +69,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from flora.eval.flow_cache import load_demo_npz, save_demo_npz
+from flora.eval.flow_cache import flow_fingerprint, load_demo_npz, save_demo_npz
 from flora.eval.metrics import process_alignment, reward_difference, reward_rank
 from flora.eval.results import plain, write_json
 from flora.learning.config import LearnConfig
@@ -509,8 +509,10 @@ def learn_models(t: _Task, demos: list[Demo], demo_trajs: list[Trajectory], cfg:
     lc = replace(cfg.learn, seed=cfg.seed)
     digest = hashlib.sha1(json.dumps([t.spec.description, t.spec.rois, [(x.name, x.description)
                                       for x in t.spec.subtasks]]).encode()).hexdigest()[:8]
+    # A new spec wording is a new artifact, and so are flows from another generator (the demos' flows
+    # are remade then, and an artifact learned on the old ones would be scored on the new).
     path = t.root / (f"reward_{lc.labels}_seed{cfg.seed}_i{lc.iterations}c{lc.candidates}b{lc.bo_budget}"
-                     f"_spec{digest}.yaml")  # a new spec wording is a new artifact
+                     f"_spec{digest}_flow{flow_fingerprint()[:8]}.yaml")
     t0 = time.perf_counter()
     if path.is_file():
         artifact = RewardArtifact.load(path)

@@ -19,6 +19,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 pytest.importorskip("metaworld")
 
 from flora.cli import main
+from flora.eval.flow_cache import flow_fingerprint
 from flora.eval.metaworld_bench import METRICS, MODELS, load_task
 from flora.sim.metaworld_env import MetaWorldScene, scene_rois, variant
 
@@ -55,6 +56,9 @@ def test_quick_run_writes_every_model_and_metric(tmp_path: Path) -> None:
     assert main(["bench", "metaworld", "--quick", "--out", str(out2), "--cache-dir", str(tmp_path / "cache")]) == 0
     again = json.loads(out2.read_text())["tasks"][0]["variants"]["id"]["metrics"]
     assert again == entry["metrics"]
+    # The cached artifact is named after the generator that made its demos' flows: another
+    # generator remakes the flows, and so must relearn the reward rather than reuse this one.
+    assert list((tmp_path / "cache").rglob(f"reward_*_flow{flow_fingerprint()[:8]}.yaml"))
 
 
 def test_rois_come_from_the_scene_for_a_task_without_code() -> None:
