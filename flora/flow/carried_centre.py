@@ -26,6 +26,12 @@ steps: peg 0.6 cm apart against 1.3 cm for the median, fixture 0.6 against 2.4 c
 ``bench/flow_accuracy.py``, "centre" and "centroid" rows).
 
 Everything is in the canonical frame, which is fixed at t = 0.
+
+Known limits (session 9). An RoI whose points are mostly on something else follows that: half of
+bulb_unscrew's bulb points sit on the fingers, and its centre leaves with the hand (view1 against
+default, 12.4 cm). A re-seeded point is anchored as if its body had only translated, which is wrong
+on a turning one: on Meta-World lever-pull, letting re-seeded points not vote at all (a scratch
+probe) raised the ID reward rank from 0.68 to 0.84.
 """
 
 from __future__ import annotations
