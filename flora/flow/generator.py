@@ -454,8 +454,7 @@ class FlowGenerator:
                 heights = plane.height(region)
             self._episode.tool = ToolPoint.start(ti, region, heights, xyz[members], visible[members], cfg.tool_band,
                                                  axis=plane.normal if self.config.tool_turns else None)
-        self._carry_centres()
-        return self._flow()
+        return self._flow(carry=True)
 
     # --- t > 0 -------------------------------------------------------------------------------------
     def step(self, rgb: np.ndarray, depth: np.ndarray, stamp_ns: int) -> MotionFlow:
@@ -482,8 +481,7 @@ class FlowGenerator:
             fresh[ep.reseeded] = True
             ep.tool.update(ep.xyz[members], ep.visible[members], fresh[members], self.config.rigidity_threshold,
                            self.config.min_visible)
-        self._carry_centres()
-        return self._flow()
+        return self._flow(carry=True)
 
     def _gate(self, ep: _Episode, state: TrackState, stamp_ns: int, rgb: np.ndarray) -> np.ndarray:
         """Which tracked points to believe (module docstring, "Gates")."""
@@ -685,10 +683,10 @@ class FlowGenerator:
             xyz, visible = ep.with_tool(xyz, ep.tool.position), ep.with_tool(visible, ep.tool.visible)
         return ep.frame.to_canonical(xyz), visible.copy(), counts
 
-    def _carry_centres(self) -> None:
-        """Start (t = 0) or move (t > 0) each RoI's carried centre (:mod:`flora.flow.carried_centre`)."""
+    def _carry_centres(self, points: np.ndarray, visible: np.ndarray, counts: np.ndarray) -> None:
+        """Start (t = 0) or move (t > 0) each RoI's carried centre (:mod:`flora.flow.carried_centre`)
+        from the flow's points, visibility and counts (``_flow_points``)."""
         ep = self._ep()
-        points, visible, counts = self._flow_points()
         offsets = np.concatenate([[0], np.cumsum(counts)])
         if ep.centres is None:
             ep.centres = [CarriedCentre.start(points[a:b], visible[a:b]) for a, b in pairwise(offsets)]
@@ -700,9 +698,13 @@ class FlowGenerator:
             if centre is not None:
                 centre.update(points[a:b], visible[a:b], fresh[a:b], self.config.min_visible)
 
-    def _flow(self) -> MotionFlow:
+    def _flow(self, carry: bool = False) -> MotionFlow:
+        """The flow of the current frame; ``carry``: first move the carried centres by this frame
+        (``start`` and ``step``, once per frame; ``summaries`` only reads)."""
         ep = self._ep()
         points, visible, counts = self._flow_points()
+        if carry:
+            self._carry_centres(points, visible, counts)
         nan = np.full(3, np.nan)
         return MotionFlow(
             names=self.spec.names,

@@ -120,6 +120,18 @@ def object_centre_camera(obj: SquareObject) -> np.ndarray:
     return np.array([(c[0] - K.cx) * z / K.fx, (c[1] - K.cy) * z / K.fy, z])
 
 
+def slide_object(gen, scene: Scene, name: str, steps: int = 7):
+    """Move ``name`` 2 px right and 1 px down a frame for ``steps`` frames through ``gen``; returns
+    the last flow and the object's true motion in the generator's canonical frame."""
+    obj = scene.get(name)
+    start_cam = object_centre_camera(obj)
+    for t in range(1, steps + 1):
+        obj.u += 2
+        obj.v += 1
+        flow = gen.step(*scene.render(), t * STEP_NS)
+    return flow, gen.canonical_frame.rotation.T @ (object_centre_camera(obj) - start_cam)
+
+
 class BoxRelocator:
     """A stand-in relocator that returns given boxes (for tests about what happens after relocation)."""
 

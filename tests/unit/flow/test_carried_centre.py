@@ -11,7 +11,7 @@ from flora.flow import FlowConfig, FlowGenerator
 from flora.flow.carried_centre import CarriedCentre
 from flora.flow.motion_flow import MotionFlow
 from flora.potential.primitives import centroid, height_change
-from tests.unit.flow.scene import STEP_NS, K, object_centre_camera, two_object_scene
+from tests.unit.flow.scene import K, slide_object, two_object_scene
 
 
 def _peg(rng: np.random.Generator) -> np.ndarray:
@@ -109,12 +109,6 @@ def test_the_generators_flow_carries_each_rois_centre_with_the_roi() -> None:
         seen = flow0.roi_points(name, visible_only=True)
         middle = (np.percentile(seen, 5, axis=0) + np.percentile(seen, 95, axis=0)) / 2
         np.testing.assert_allclose(flow0.centre(name), middle)
-    obj = scene.get("object")
-    start_cam = object_centre_camera(obj)
-    for t in range(1, 8):
-        obj.u += 2
-        obj.v += 1
-        flow = gen.step(*scene.render(), t * STEP_NS)
-    moved = gen.canonical_frame.rotation.T @ (object_centre_camera(obj) - start_cam)
+    flow, moved = slide_object(gen, scene, "object")
     np.testing.assert_allclose(flow.centre("object") - flow0.centre("object"), moved, atol=2e-3)
     np.testing.assert_allclose(flow.centre("target"), flow0.centre("target"), atol=1e-3)

@@ -8,7 +8,7 @@ import pytest
 
 from flora.flow import FlowConfig, FlowGenerator
 from flora.flow.tool_point import ToolPoint
-from tests.unit.flow.scene import STEP_NS, K, object_centre_camera, two_object_scene
+from tests.unit.flow.scene import K, object_centre_camera, slide_object, two_object_scene
 
 
 def _hand(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -90,12 +90,7 @@ def test_the_generator_adds_the_tool_point_after_its_roi_and_moves_it_with_the_r
     # A flat square: its lowest surface is its whole top, whose middle is the centre — to within a
     # pixel, 4.75 mm here (the box's edges decide the middle, and the relocated box may clip one).
     np.testing.assert_allclose(flow0.points[128], top_centre, atol=5e-3)
-    start_cam = object_centre_camera(obj)
-    for t in range(1, 8):
-        obj.u += 2
-        obj.v += 1
-        flow = gen.step(*scene.render(), t * STEP_NS)
-    moved = gen.canonical_frame.rotation.T @ (object_centre_camera(obj) - start_cam)
+    flow, moved = slide_object(gen, scene, "object")
     assert flow.visible[128]
     np.testing.assert_allclose(flow.points[128] - flow0.points[128], moved, atol=2e-3)
     # Every per-point view of the generator lines up with the flow's points, the tool point included.
