@@ -365,7 +365,22 @@ class SymbolicProposer:
         start = np.median([col[d][a] for d, a, _ in segs])
         end = np.median([col[d][b - 1] for d, _, b in segs])
         first = np.median([c[0] for c in col])
+        if not self._moves_in_stage(stage, f):
+            return "initial"
         return "initial" if abs(start - first) <= 0.25 * abs(end - start) + _NOISE[f.spec.unit] else "fixed"
+
+    def _moves_in_stage(self, stage: int, f: Feature) -> bool:
+        """Whether ``f`` changes by more than tracking noise across the stage's labelled segments.
+
+        A stage it does not move in (a last "opened" or "in the bin" stage that only holds) has its
+        data-driven start equal to its goal, so a term with a fixed start there is a step: 0 until the
+        demos' final value is reached, 1 after. Measured on box_open (session 9): the last stage's
+        start and goal were both the demos' 16.0 cm of handle travel, and a successful test episode
+        whose lid opened a little less ended at potential 0.66, not 1.0. Such a term counts from the
+        first frame instead, so the stage's progress is its share of the whole motion.
+        """
+        goal, start = self._part_defaults(stage, TermPart(f, "fixed"))
+        return abs(goal - start) > _NOISE[f.spec.unit]
 
     def _term_for(self, stage: int, pick: int = 0) -> Term:
         ranking = self.term_ranking[stage]
@@ -438,7 +453,9 @@ class SymbolicProposer:
         elif op == "repair":
             f = self._random_feature(rng, parts[j].feature)
             parts[j] = TermPart(f, self._anchor_for(stage, f))
-        elif op == "anchor" and stage > 0:  # the first stage starts at the first frame: always "initial"
+        elif op == "anchor" and stage > 0 and self._moves_in_stage(stage, parts[j].feature):
+            # The first stage starts at the first frame, and a stage the feature holds still in would
+            # make a fixed start a step (``_moves_in_stage``): both stay "initial".
             parts[j] = TermPart(parts[j].feature, "fixed" if parts[j].anchor == "initial" else "initial")
         elif len(parts) == 2:
             parts.pop(j)

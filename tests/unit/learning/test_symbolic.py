@@ -122,3 +122,22 @@ def test_reflection_weakness_steers_which_stage_is_mutated() -> None:
         changed.extend(k for k in range(3) if child.blocks[k] != parent.blocks[k])
     counts = np.bincount(changed, minlength=3)
     assert counts[1] > counts[0] + counts[2]
+
+
+def test_a_stage_that_only_holds_counts_its_progress_from_the_first_frame() -> None:
+    # The synthetic task's last stage ("in_bin") is each demo's final frame: no feature moves in it,
+    # so its data-driven start equals its goal and a fixed start would make its progress a step.
+    proposer, _ = _proposer()
+    last = proposer.spec.num_stages - 1
+    moving = [f for f in proposer.table.features if proposer._moves_in_stage(1, f)]
+    assert moving and not any(proposer._moves_in_stage(last, f) for f in proposer.table.features)
+    rng = np.random.default_rng(3)
+    programs, _ = proposer.propose(_context(proposer.spec), 6, rng)
+    genomes = [proposer.genome_of(p) for p in programs]
+    assert all(part.anchor == "initial" for g in genomes for part in g.blocks[last].term.parts)
+    for _ in range(60):  # nor does mutation make it a step
+        term = proposer._mutate_term(last, genomes[0].blocks[last].term, rng)
+        assert all(part.anchor == "initial" for part in term.parts)
+    # Where the feature does move, the stage may still start from where the previous one ended.
+    carry = [f for f in moving if proposer._anchor_for(1, f) == "fixed"]
+    assert carry, "the carry stage starts where the reach ended for some feature"
