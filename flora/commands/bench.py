@@ -38,6 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mw.add_argument("--quick", action="store_true", help="one task, id only, few short trajectories, small budget")
     mw.add_argument("--per-set", type=int, default=None, help="trajectories per D_test / D_PS / D_random (10)")
     mw.add_argument("--seed", type=int, default=0, help="seed of learning (split, proposer, BO, networks)")
+    mw.add_argument("--relearn", action="store_true",
+                    help="learn every reward again even if a cached artifact exists (after a change to the learner)")
     mw.set_defaults(run=run)
 
 
@@ -62,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
             cfg = dataclasses.replace(cfg, models=args.models)
         if args.per_set:
             cfg = dataclasses.replace(cfg, per_set=args.per_set)
-        cfg = dataclasses.replace(cfg, seed=args.seed)
+        cfg = dataclasses.replace(cfg, seed=args.seed, relearn=args.relearn)
     except ValueError as exc:
         print(f"flora bench metaworld: {exc}", file=sys.stderr)
         return 2

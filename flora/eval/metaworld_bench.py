@@ -134,6 +134,7 @@ class BenchConfig:
     seed: int = 0  # seed of learning (split, proposer, BO, networks)
     cache_dir: Path = Path("bench/results/metaworld_cache")
     plot_task: str = "lever-pull"  # per-variant reward curves (success / partial / random), as the paper's figure
+    relearn: bool = False  # learn again over a cached artifact: its name knows the flows, not the learner's code
 
     def __post_init__(self) -> None:
         for v in self.variants:
@@ -514,7 +515,7 @@ def learn_models(t: _Task, demos: list[Demo], demo_trajs: list[Trajectory], cfg:
     path = t.root / (f"reward_{lc.labels}_seed{cfg.seed}_i{lc.iterations}c{lc.candidates}b{lc.bo_budget}"
                      f"_spec{digest}_flow{flow_fingerprint()[:8]}.yaml")
     t0 = time.perf_counter()
-    if path.is_file():
+    if path.is_file() and not cfg.relearn:
         artifact = RewardArtifact.load(path)
     else:
         learned = learn([], t.spec, lc, progress=False, log=lambda m: say(f"  learn: {m}"), demo_set=DemoSet(demos))

@@ -58,7 +58,12 @@ def test_quick_run_writes_every_model_and_metric(tmp_path: Path) -> None:
     assert again == entry["metrics"]
     # The cached artifact is named after the generator that made its demos' flows: another
     # generator remakes the flows, and so must relearn the reward rather than reuse this one.
-    assert list((tmp_path / "cache").rglob(f"reward_*_flow{flow_fingerprint()[:8]}.yaml"))
+    (artifact,) = (tmp_path / "cache").rglob(f"reward_*_flow{flow_fingerprint()[:8]}.yaml")
+    # Its name cannot know the learner's code: --relearn learns it again over the cached one.
+    before = artifact.stat().st_mtime_ns
+    assert main(["bench", "metaworld", "--quick", "--relearn", "--models", "flora", "--out", str(out2),
+                 "--cache-dir", str(tmp_path / "cache")]) == 0
+    assert artifact.stat().st_mtime_ns > before
 
 
 def test_rois_come_from_the_scene_for_a_task_without_code() -> None:
