@@ -326,6 +326,8 @@ class SymbolicProposer:
                             else:
                                 bounds = replace(bounds, high=min(bounds.high, -floor))
                             bounds = bounds.clamp()
+                        elif genome.composition == "latest" or k == 1:
+                            bounds = self._closed_at_start(c, bounds)
                         out[gate_param(k, j)] = bounds
                     else:  # a progress in [0, 1]; the ends are excluded for the same reason
                         out[gate_param(k, j)] = ParameterBounds(0.1, 0.95, float(np.clip(thr, 0.1, 0.95)))
@@ -339,6 +341,27 @@ class SymbolicProposer:
                 if part.anchor == "fixed":
                     out[start_param(k, j)] = _range_bounds(pooled, start, 0.0)
         return out
+
+    def _closed_at_start(self, cond: Condition, bounds: ParameterBounds) -> ParameterBounds:
+        """``bounds`` of an absolute threshold moved so the gate is shut at every demo's first frame
+        by at least twice the tracking noise — the same floor a change since the first frame gets.
+
+        Only gates evaluated at t = 0 need it (every gate of a "latest" program, the first of a
+        cascade). Why: a threshold that sits just past where the demos start opens on whatever shifts
+        the starting value a little. Measured on Meta-World drawer-open, object shift (branch
+        ``rigid-centre``): the search gated the pull stage on ``vertical_offset(object, target) < θ``
+        with θ = −1.2 cm, 5 mm under the lowest of the demos' first frames (−0.7 … +0.2 cm); the
+        resized drawer's episodes start at −1.0 … −3.6 cm, so 7 of 10 successful ones began in the
+        pull stage (process alignment 0.40).
+        """
+        assert cond.feature is not None
+        start = np.array([c[0] for c in self.table.column(cond.feature)])
+        floor = 2.0 * _NOISE[cond.feature.spec.unit]
+        if cond.op == "<":
+            high = min(bounds.high, float(start.min()) - floor)
+            return ParameterBounds(min(bounds.low, high), high, bounds.default).clamp()
+        low = max(bounds.low, float(start.max()) + floor)
+        return ParameterBounds(low, max(bounds.high, low), bounds.default).clamp()
 
     def _gate_options(self, stage: int, genome: Genome) -> list[tuple[float, Condition]]:
         """(score, condition) of the normalised conditions and the top-ranked threshold ones for a stage.
@@ -385,7 +408,14 @@ class SymbolicProposer:
     def _term_for(self, stage: int, pick: int = 0) -> Term:
         ranking = self.term_ranking[stage]
         f: Feature | None = None
-        if ranking:
+        if ranking and stage > 0 and self.term_ranking[stage - 1] and not any(
+                self._moves_in_stage(stage, c.feature) for c in ranking[: self.config.alternatives]):
+            # A stage that only holds ranks its features on jitter (session 10, box_open: "opened"
+            # read the static box's displacement); its progress is the motion that brought it
+            # about, the previous stage's feature, counted from the first frame.
+            previous = self.term_ranking[stage - 1]
+            f = previous[min(pick, len(previous) - 1)].feature
+        elif ranking:
             f = ranking[min(pick, len(ranking) - 1)].feature
         elif stage > 0 and self.gate_ranking[stage]:  # a stage too short to show progress: its gate feature
             f = self.gate_ranking[stage][min(pick, len(self.gate_ranking[stage]) - 1)].condition.feature

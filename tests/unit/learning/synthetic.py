@@ -40,9 +40,10 @@ def _cloud(center: np.ndarray, rng: np.random.Generator, n: int = 10, radius: fl
     return center + radius * rng.standard_normal((n, 3))
 
 
-def episode(seed: int, steps: int | None = None, noise: float = 0.002) -> tuple[list[MotionFlow], np.ndarray,
-                                                                                  np.ndarray, np.ndarray]:
-    """(flows, successes, true stages, true progress) of one synthetic demonstration."""
+def episode(seed: int, steps: int | None = None, noise: float = 0.002, hold: int = 0) -> tuple[
+        list[MotionFlow], np.ndarray, np.ndarray, np.ndarray]:
+    """(flows, successes, true stages, true progress) of one synthetic demonstration; ``hold``: frames
+    it stays at rest in the last stage after its first success (as a lid left open does)."""
     rng = np.random.default_rng(seed)
     steps = steps or int(rng.integers(26, 34))
     reach_end = int(steps * rng.uniform(0.4, 0.55))
@@ -68,8 +69,13 @@ def episode(seed: int, steps: int | None = None, noise: float = 0.002) -> tuple[
         flows.append(MotionFlow.from_groups(groups))
         stages.append(stage)
         progress.append(prog)
-    successes = np.zeros(steps, dtype=bool)
-    successes[-1] = True
+    for _ in range(hold):
+        groups = {"hand": hand + shapes["hand"], "block": block + shapes["block"], "bin": bin_c + shapes["bin"]}
+        flows.append(MotionFlow.from_groups({k: v + noise * rng.standard_normal(v.shape) for k, v in groups.items()}))
+        stages.append(2)
+        progress.append(1.0)
+    successes = np.zeros(len(flows), dtype=bool)
+    successes[steps - 1:] = True
     return flows, successes, np.array(stages), np.array(progress)
 
 

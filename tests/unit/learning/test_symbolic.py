@@ -135,9 +135,53 @@ def test_a_stage_that_only_holds_counts_its_progress_from_the_first_frame() -> N
     programs, _ = proposer.propose(_context(proposer.spec), 6, rng)
     genomes = [proposer.genome_of(p) for p in programs]
     assert all(part.anchor == "initial" for g in genomes for part in g.blocks[last].term.parts)
+    # Held for a while (a lid left open), every feature jitters in it and some rank above others; its
+    # progress is still the motion that brought it about — the previous stage's — from the first frame.
+    spec = synthetic.spec()
+    demos = [synthetic.demo(s, hold=8) for s in range(3)]
+    held = SymbolicProposer(spec, demos, oracle_labels(demos, spec))
+    top = held.term_ranking[last][: held.config.alternatives]
+    assert top and not any(held._moves_in_stage(last, c.feature) for c in top)
+    carried = {c.feature for c in held.term_ranking[last - 1]}
+    programs, _ = held.propose(_context(spec), 6, np.random.default_rng(5))
+    for program in programs:
+        part = held.genome_of(program).blocks[last].term.parts[0]
+        assert part.feature in carried and part.anchor == "initial"
     for _ in range(60):  # nor does mutation make it a step
         term = proposer._mutate_term(last, genomes[0].blocks[last].term, rng)
         assert all(part.anchor == "initial" for part in term.parts)
     # Where the feature does move, the stage may still start from where the previous one ended.
     carry = [f for f in moving if proposer._anchor_for(1, f) == "fixed"]
     assert carry, "the carry stage starts where the reach ended for some feature"
+
+
+def test_an_absolute_gate_evaluated_at_the_first_frame_is_shut_there_by_twice_the_noise() -> None:
+    proposer, _ = _proposer()
+    (program,), _ = proposer.propose(_context(proposer.spec), 1, np.random.default_rng(4))
+    base = proposer.genome_of(program)
+    absolute = [f for f in proposer.table.features if not f.relative and f.spec.unit == "m"]
+    floor = 2 * 0.005
+    for f in absolute:
+        start = np.array([c[0] for c in proposer.table.column(f)])
+        for op in ("<", ">"):
+            gate = Gate((Condition(f, op, False),))
+            for composition in ("latest", "cascade"):
+                genome = replace(base, composition=composition)
+                genome = genome.with_block(1, replace(genome.blocks[1], gate=gate))
+                genome = genome.with_block(2, replace(genome.blocks[2], gate=gate))
+                bounds = proposer._bounds(genome)
+                for k in (1, 2):
+                    b = bounds[f"gate{k}"]
+                    if composition == "cascade" and k == 2:
+                        continue  # evaluated only once stage 1 is reached, never at the first frame
+                    if op == "<":
+                        assert b.high <= start.min() - floor + 1e-3
+                    else:
+                        assert b.low >= start.max() + floor - 1e-3
+                    assert b.low <= b.default <= b.high
+    # A cascade's later gate keeps the data's range: it may well hold at t = 0 (a gripper opening
+    # again to release) without deciding anything there.
+    f = absolute[0]
+    cond = Condition(f, "<", False)
+    genome = replace(base, composition="cascade").with_block(2, replace(base.blocks[2], gate=Gate((cond,))))
+    assert proposer._bounds(genome)["gate2"].high >= np.concatenate(proposer.table.column(f)).max()
