@@ -9,14 +9,22 @@ t = 0 read 0.1–1.3 cm from position2 against 2.2–4.4 cm from the default cam
 gated on "the peg rose" lost the successful episodes seen from there.
 
 So the flow carries, per RoI, a centre found at t = 0 and moved since by what the RoI's points
-say it moved: the median, over the points tracked now that were tracked before, of each point's
-displacement from its anchor (its position when first seen, carried back to t = 0 by the motion
-at that time, as :mod:`flora.flow.tool_point` does for the gripper's tip). A point hidden or lost
-stops voting, a re-seeded one votes from the frame it appears; neither moves the centre. The median
-of the displacements, not a rigid fit: for a rigid motion each point's displacement is linear in
-its position, so their median is about the displacement of the points' middle — what a lid turning
-about its hinge does to its centre — and points sliding over a closing finger are outvoted. With
-fewer than ``min_visible`` points voting the centre keeps its last position, like any occluded point.
+say the RoI did. Each point has an anchor: its position when first seen, carried back to t = 0 by
+the RoI's motion at that time (as :mod:`flora.flow.tool_point` does for the gripper's tip). The
+points tracked now that have one are the voters; hidden, lost and just re-seeded points do not vote.
+Where the voters move as one body — a rigid motion (Kabsch, refitted once without the points it
+cannot explain) fits at least 80 % of them within 3× its median residual or 5 mm — the centre
+moves as that body moves it. Otherwise (a gripper opening, an RoI on two things, too few voters
+or all on a line to show a turn) it moves by the median of the voters' displacements from their
+anchors; points sliding over a closing finger are outvoted then. With fewer than ``min_visible``
+voters the centre keeps its last position, like any occluded point.
+
+The rigid motion matters on a turning body (version 7). There a point's displacement grows with
+its distance from the axis, so the median of the displacements is the displacement of whichever
+point is the voters' median, and that changes as points are lost and re-seeded; worse, a point
+re-seeded after a turn and carried back by the shift alone votes off by (I − R)(a − c) for a point
+a from the middle c. Version 6 did both; a lever swung 90° with its points re-seeded on its outer
+half at 45° left its centre 2–6 cm off (``test_carried_centre``).
 
 At t = 0 the centre is the middle of the visible points' extent along each canonical axis (5th to
 95th percentile), not their median: from any camera above the table an object's top is seen whole,
@@ -29,9 +37,7 @@ Everything is in the canonical frame, which is fixed at t = 0.
 
 Known limits (session 9). An RoI whose points are mostly on something else follows that: half of
 bulb_unscrew's bulb points sit on the fingers, and its centre leaves with the hand (view1 against
-default, 12.4 cm). A re-seeded point is anchored as if its body had only translated, which is wrong
-on a turning one: on Meta-World lever-pull, letting re-seeded points not vote at all (a scratch
-probe) raised the ID reward rank from 0.68 to 0.84.
+default, 12.4 cm).
 """
 
 from __future__ import annotations
@@ -73,8 +79,54 @@ class CarriedCentre:
         anchored = np.isfinite(self.anchor).all(axis=1)
         voting = visible & finite & anchored & ~reseeded
         self.visible = bool(voting.sum() >= min_visible)
+        motion = None
         if self.visible:
-            self.shift = np.median(points[voting] - self.anchor[voting], axis=0)
-        # A re-seeded point is a new point whatever its slot held before: anchored by today's motion.
+            motion = _rigid_motion(self.anchor[voting], points[voting])
+            if motion is None:
+                self.shift = np.median(points[voting] - self.anchor[voting], axis=0)
+            else:
+                rotation, translation = motion
+                self.shift = rotation @ self.centre0 + translation - self.centre0
+        # A re-seeded point is a new point whatever its slot held before: carried back to t = 0 by the
+        # RoI's motion now — its rigid motion where the voters show one, else its shift.
         fresh = visible & finite & (reseeded | ~anchored)
-        self.anchor[fresh] = points[fresh] - self.shift
+        if motion is None:
+            self.anchor[fresh] = points[fresh] - self.shift
+        else:
+            rotation, translation = motion
+            self.anchor[fresh] = (points[fresh] - translation) @ rotation  # rotation⁻¹ = rotationᵀ
+
+
+_MIN_FIT_POINTS = 8
+_MIN_SPREAD = 0.01  # m: the voters' second-largest rms extent below which a turn is not observable
+_TRIM_FLOOR = 0.005  # m: residuals this small are tracking noise and always kept
+_MIN_INLIERS = 0.8  # of the voters: below that the RoI is not moving as one body
+
+
+def _rigid_motion(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(R, t) with ``after ≈ before @ R.T + t`` — least squares (Kabsch) refitted once without the
+    points it cannot explain — or None when the points cannot show a turn (too few, all along a
+    line) or do not move as one body (under ``_MIN_INLIERS`` of them within the trimming bound)."""
+    if len(before) < _MIN_FIT_POINTS:
+        return None
+    spread = np.linalg.svd(before - before.mean(axis=0), compute_uv=False)
+    if spread[1] / np.sqrt(len(before)) < _MIN_SPREAD:
+        return None
+    rotation, translation = _kabsch(before, after)
+    residual = np.linalg.norm(before @ rotation.T + translation - after, axis=1)
+    keep = residual <= max(3.0 * float(np.median(residual)), _TRIM_FLOOR)
+    if keep.sum() < max(_MIN_FIT_POINTS, _MIN_INLIERS * len(before)):
+        return None
+    rotation, translation = _kabsch(before[keep], after[keep])
+    residual = np.linalg.norm(before @ rotation.T + translation - after, axis=1)
+    if (residual <= max(3.0 * float(np.median(residual[keep])), _TRIM_FLOOR)).mean() < _MIN_INLIERS:
+        return None
+    return rotation, translation
+
+
+def _kabsch(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mean_b, mean_a = before.mean(axis=0), after.mean(axis=0)
+    u, _, vt = np.linalg.svd((before - mean_b).T @ (after - mean_a))
+    flip = np.sign(np.linalg.det(vt.T @ u.T))
+    rotation = vt.T @ np.diag([1.0, 1.0, flip]) @ u.T
+    return rotation, mean_a - mean_b @ rotation.T

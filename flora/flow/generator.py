@@ -71,11 +71,12 @@ class StaleFrameError(FlowError):
     """A frame whose stamp is not later than the last processed one; it was ignored."""
 
 
-GENERATOR_VERSION = 6
+GENERATOR_VERSION = 7
 """Bumped when the generator's output changes for the same input and config, so caches of its flows
 (:mod:`flora.eval.flow_cache`) know theirs are stale. 2: the tool point; 3: its tip at t = 0 is the
 middle of the lowest surface, not its mean; 4: the tip follows the RoI's turn about the table's normal; 5: only
-with ``tool_turns`` (off by default: version 3's tip); 6: each RoI's carried centre."""
+with ``tool_turns`` (off by default: version 3's tip); 6: each RoI's carried centre; 7: a centre moves by
+its RoI's rigid motion where one fits, and re-seeded points are carried back by it."""
 
 
 @dataclass(frozen=True)

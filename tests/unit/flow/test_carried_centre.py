@@ -89,6 +89,60 @@ def test_a_lid_turning_about_its_hinge_carries_its_centre_about_where_the_middle
     assert np.linalg.norm(centre.position - truth) < 0.005
 
 
+def _turn_about_y(angle: float) -> np.ndarray:
+    return np.array([[np.cos(angle), 0.0, -np.sin(angle)], [0.0, 1.0, 0.0], [np.sin(angle), 0.0, np.cos(angle)]])
+
+
+def test_points_reseeded_on_a_turning_lever_are_carried_back_by_the_turn() -> None:
+    # A lever 20 cm long swinging about its pivot at x = 0. After 45° most of its points are lost and
+    # re-seeded on its outer half (where the camera sees it best now); then it swings to 90°, and the
+    # centre must follow its middle.
+    rng = np.random.default_rng(4)
+    lever = np.column_stack([rng.uniform(0.0, 0.2, 300), rng.uniform(-0.02, 0.02, 300), rng.uniform(0.0, 0.02, 300)])
+    seen = np.ones(len(lever), dtype=bool)
+    none = np.zeros(len(lever), dtype=bool)
+
+    def run(carry_by_shift_only: bool) -> float:
+        centre = CarriedCentre.start(lever, seen)
+        assert centre is not None
+        now = lever @ _turn_about_y(np.pi / 4).T
+        centre.update(now, seen, none, min_visible=3)
+        reseeded = np.zeros(len(lever), dtype=bool)
+        reseeded[:240] = True
+        new_points = np.column_stack([rng.uniform(0.1, 0.2, 240), rng.uniform(-0.02, 0.02, 240),
+                                      rng.uniform(0.0, 0.02, 240)])
+        body = lever.copy()
+        body[reseeded] = new_points  # where the new points sit on the lever at t = 0
+        now = body @ _turn_about_y(np.pi / 4).T
+        if carry_by_shift_only:  # version 6: the new points carried back by the shift, the median moves it
+            centre.anchor[reseeded] = now[reseeded] - centre.shift
+            now = body @ _turn_about_y(np.pi / 2).T
+            centre.shift = np.median(now - centre.anchor, axis=0)
+        else:
+            centre.update(now, seen, reseeded, min_visible=3)
+            centre.update(body @ _turn_about_y(np.pi / 2).T, seen, none, min_visible=3)
+        truth = _turn_about_y(np.pi / 2) @ centre.centre0
+        return float(np.linalg.norm(centre.position - truth))
+
+    assert run(carry_by_shift_only=False) < 0.005
+    assert run(carry_by_shift_only=True) > 0.02  # what version 6 did: its new points outvote the rest
+
+
+def test_points_reseeded_on_a_sliding_object_are_anchored_by_its_shift_even_with_a_few_strays() -> None:
+    rng = np.random.default_rng(6)
+    peg = _peg(rng)
+    seen = np.ones(len(peg), dtype=bool)
+    centre = CarriedCentre.start(peg, seen)
+    step = np.array([0.03, -0.01, 0.02])
+    now = peg + step
+    now[:15] += rng.uniform(-0.05, 0.05, (15, 3))  # points sliding over a finger
+    reseeded = np.zeros(len(peg), dtype=bool)
+    reseeded[100:150] = True
+    now[reseeded] = _peg(rng)[:50] + step
+    centre.update(now, seen, reseeded, min_visible=3)
+    np.testing.assert_allclose(centre.anchor[reseeded], now[reseeded] - step, atol=2e-3)
+
+
 def test_the_centroid_primitive_reads_the_carried_centre_and_falls_back_to_the_median() -> None:
     points = {"peg": np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1], [0.0, 0.0, 0.2]]), "hole": np.zeros((3, 3))}
     o_0 = MotionFlow.from_groups(points, centres={"peg": np.array([0.0, 0.0, 0.1])})
