@@ -405,17 +405,23 @@ class SymbolicProposer:
         goal, start = self._part_defaults(stage, TermPart(f, "fixed"))
         return abs(goal - start) > _NOISE[f.spec.unit]
 
+    def _holds(self, stage: int) -> bool:
+        """Whether no top-ranked progress feature of ``stage`` moves in it (``_moves_in_stage``)."""
+        ranking = self.term_ranking[stage][: self.config.alternatives]
+        return bool(ranking) and stage > 0 and bool(self.term_ranking[stage - 1]) and not any(
+            self._moves_in_stage(stage, c.feature) for c in ranking)
+
+    def _progress_ranking(self, stage: int) -> list[TermCandidate]:
+        """The features a stage's progress terms are drawn from. A stage that only holds ranks its own
+        on jitter, and J cannot tell them apart (session 10, box_open: a mutation made "opened" read
+        the static box's displacement); its progress is the motion that brought it about, the
+        previous stage's features, counted from the first frame."""
+        return self.term_ranking[stage - 1] if self._holds(stage) else self.term_ranking[stage]
+
     def _term_for(self, stage: int, pick: int = 0) -> Term:
-        ranking = self.term_ranking[stage]
+        ranking = self._progress_ranking(stage)
         f: Feature | None = None
-        if ranking and stage > 0 and self.term_ranking[stage - 1] and not any(
-                self._moves_in_stage(stage, c.feature) for c in ranking[: self.config.alternatives]):
-            # A stage that only holds ranks its features on jitter (session 10, box_open: "opened"
-            # read the static box's displacement); its progress is the motion that brought it
-            # about, the previous stage's feature, counted from the first frame.
-            previous = self.term_ranking[stage - 1]
-            f = previous[min(pick, len(previous) - 1)].feature
-        elif ranking:
+        if ranking:
             f = ranking[min(pick, len(ranking) - 1)].feature
         elif stage > 0 and self.gate_ranking[stage]:  # a stage too short to show progress: its gate feature
             f = self.gate_ranking[stage][min(pick, len(self.gate_ranking[stage]) - 1)].condition.feature
@@ -472,10 +478,12 @@ class SymbolicProposer:
     def _mutate_term(self, stage: int, term: Term, rng: np.random.Generator) -> Term:
         parts = list(term.parts)
         op = rng.choice(["swap", "repair", "anchor", "second"], p=[0.45, 0.2, 0.15, 0.2])
+        if op == "repair" and self._holds(stage):
+            op = "swap"  # another RoI's same quantity is as still as the rest there: J cannot judge it
         j = int(rng.integers(len(parts)))
         if op == "swap":
-            ranking = self.term_ranking[stage]
-            if ranking and rng.random() > self.config.explore:
+            ranking = self._progress_ranking(stage)
+            if ranking and (self._holds(stage) or rng.random() > self.config.explore):
                 f = ranking[self._ranked(ranking, rng)].feature
             else:
                 f = self._random_feature(rng)
@@ -490,7 +498,7 @@ class SymbolicProposer:
         elif len(parts) == 2:
             parts.pop(j)
         else:
-            ranking = self.term_ranking[stage]
+            ranking = self._progress_ranking(stage)
             f = ranking[self._ranked(ranking, rng)].feature if ranking else self._random_feature(rng)
             if f != parts[0].feature:
                 parts.append(TermPart(f, self._anchor_for(stage, f)))

@@ -147,6 +147,10 @@ def test_a_stage_that_only_holds_counts_its_progress_from_the_first_frame() -> N
     for program in programs:
         part = held.genome_of(program).blocks[last].term.parts[0]
         assert part.feature in carried and part.anchor == "initial"
+    term = held.genome_of(programs[0]).blocks[last].term
+    for _ in range(60):  # and mutation draws from the same features (J cannot tell still ones apart)
+        term = held._mutate_term(last, term, rng)
+        assert all(p.feature in carried and p.anchor == "initial" for p in term.parts)
     for _ in range(60):  # nor does mutation make it a step
         term = proposer._mutate_term(last, genomes[0].blocks[last].term, rng)
         assert all(part.anchor == "initial" for part in term.parts)
