@@ -348,11 +348,11 @@ class SymbolicProposer:
 
         Only gates evaluated at t = 0 need it (every gate of a "latest" program, the first of a
         cascade). Why: a threshold that sits just past where the demos start opens on whatever shifts
-        the starting value a little. Measured on Meta-World drawer-open, object shift (branch
-        ``rigid-centre``): the search gated the pull stage on ``vertical_offset(object, target) < θ``
-        with θ = −1.2 cm, 5 mm under the lowest of the demos' first frames (−0.7 … +0.2 cm); the
-        resized drawer's episodes start at −1.0 … −3.6 cm, so 7 of 10 successful ones began in the
-        pull stage (process alignment 0.40).
+        the starting value a little. Measured on Meta-World drawer-open, object shift (generator
+        version 7, session 10, before this rule): the search gated the pull stage on
+        ``vertical_offset(object, target) < θ`` with θ = −1.2 cm, 5 mm under the lowest of the demos'
+        first frames (−0.7 … +0.2 cm); the resized drawer's episodes start at −1.0 … −3.6 cm, so 7 of
+        10 successful ones began in the pull stage (process alignment 0.40; 0.99 with the rule).
         """
         assert cond.feature is not None
         start = np.array([c[0] for c in self.table.column(cond.feature)])
