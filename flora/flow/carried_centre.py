@@ -24,7 +24,7 @@ its distance from the axis, so the median of the displacements is the displaceme
 point is the voters' median, and that changes as points are lost and re-seeded; worse, a point
 re-seeded after a turn and carried back by the shift alone votes off by (I − R)(a − c) for a point
 a from the middle c. Version 6 did both; a lever swung 90° with its points re-seeded on its outer
-half at 45° left its centre 2–6 cm off (``test_carried_centre``).
+half at 45° left its centre 3.5 cm off (``test_carried_centre``).
 
 At t = 0 the centre is the middle of the visible points' extent along each canonical axis (5th to
 95th percentile), not their median: from any camera above the table an object's top is seen whole,
