@@ -198,6 +198,7 @@ class SymbolicProposer:
         self.config = config or SymbolicConfig()
         self.table = FeatureTable(spec, demos, labels, self.config.kinds)
         self.term_ranking = [self._rank_terms(k) for k in range(spec.num_stages)]
+        self._holding = [self._holds(k) for k in range(spec.num_stages)]  # fixed by the data: asked per mutation
         self.gate_ranking: list[list[GateCandidate]] = [[]] + [self._rank_gates(k) for k in
                                                                range(1, spec.num_stages)]
         self._genomes: dict[str, Genome] = {}
@@ -381,15 +382,10 @@ class SymbolicProposer:
     def _anchor_for(self, stage: int, f: Feature) -> str:
         """``initial`` when the stage starts where the episode started (the feature has not moved
         before the stage), else ``fixed`` — e.g. a lowering that starts from the lifted height."""
-        col = self.table.column(f)
-        segs = self.table.segments(stage)
-        if not segs or stage == 0:
+        if not self.table.segments(stage) or stage == 0 or not self._moves_in_stage(stage, f):
             return "initial"
-        start = np.median([col[d][a] for d, a, _ in segs])
-        end = np.median([col[d][b - 1] for d, _, b in segs])
-        first = np.median([c[0] for c in col])
-        if not self._moves_in_stage(stage, f):
-            return "initial"
+        end, start = self._part_defaults(stage, TermPart(f, "fixed"))
+        first = np.median([c[0] for c in self.table.column(f)])
         return "initial" if abs(start - first) <= 0.25 * abs(end - start) + _NOISE[f.spec.unit] else "fixed"
 
     def _moves_in_stage(self, stage: int, f: Feature) -> bool:
@@ -416,7 +412,7 @@ class SymbolicProposer:
         on jitter, and J cannot tell them apart (session 10, box_open: a mutation made "opened" read
         the static box's displacement); its progress is the motion that brought it about, the
         previous stage's features, counted from the first frame."""
-        return self.term_ranking[stage - 1] if self._holds(stage) else self.term_ranking[stage]
+        return self.term_ranking[stage - 1] if self._holding[stage] else self.term_ranking[stage]
 
     def _term_for(self, stage: int, pick: int = 0) -> Term:
         ranking = self._progress_ranking(stage)
@@ -478,12 +474,12 @@ class SymbolicProposer:
     def _mutate_term(self, stage: int, term: Term, rng: np.random.Generator) -> Term:
         parts = list(term.parts)
         op = rng.choice(["swap", "repair", "anchor", "second"], p=[0.45, 0.2, 0.15, 0.2])
-        if op == "repair" and self._holds(stage):
+        if op == "repair" and self._holding[stage]:
             op = "swap"  # another RoI's same quantity is as still as the rest there: J cannot judge it
         j = int(rng.integers(len(parts)))
         if op == "swap":
             ranking = self._progress_ranking(stage)
-            if ranking and (self._holds(stage) or rng.random() > self.config.explore):
+            if ranking and (self._holding[stage] or rng.random() > self.config.explore):
                 f = ranking[self._ranked(ranking, rng)].feature
             else:
                 f = self._random_feature(rng)
