@@ -35,7 +35,11 @@ over the last ``rigidity_window`` frames disagrees with the rigid motion most of
 (it slid onto an occluding gripper or a neighbouring object). A point lost for
 ``reseed_after`` frames is re-seeded inside the RoI's current extent — the box around its visible
 points — on pixels above the table that are close in 3D to the RoI and not next to another RoI's
-points.
+points; where there is room for only some of the lost points, those re-seed (a gripper closing on a
+peg). An RoI with fewer than ``min_visible`` points left waits to be seen again, except the tool
+RoI: a gripper moves on its own, so it is searched for in the box where it was last seen (on
+Meta-World peg-insert-side, rotated 30°, every gripper point slid onto the peg it held, and the
+gripper stayed lost for the rest of the episode).
 
 Frames out of order: a stamp that is not later than the last one raises :class:`StaleFrameError`
 and changes nothing, so a caller can log it and go on with the next frame (the node drops it, the
@@ -71,12 +75,14 @@ class StaleFrameError(FlowError):
     """A frame whose stamp is not later than the last processed one; it was ignored."""
 
 
-GENERATOR_VERSION = 7
+GENERATOR_VERSION = 8
 """Bumped when the generator's output changes for the same input and config, so caches of its flows
 (:mod:`flora.eval.flow_cache`) know theirs are stale. 2: the tool point; 3: its tip at t = 0 is the
 middle of the lowest surface, not its mean; 4: the tip follows the RoI's turn about the table's normal; 5: only
 with ``tool_turns`` (off by default: version 3's tip); 6: each RoI's carried centre; 7: a centre moves by
-its RoI's rigid motion where one fits, and re-seeded points are carried back by it."""
+its RoI's rigid motion where one fits, and re-seeded points are carried back by it; 8: lost points
+re-seed where there is room for only some of them, and a wholly lost tool RoI is searched for where it
+was last seen."""
 
 
 @dataclass(frozen=True)
@@ -214,6 +220,9 @@ class _Episode:
     seeded_at: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     reseeded: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     tool: ToolPoint | None = None  # the tool RoI's tip, added to the flow after that RoI's points
+    # Per RoI, its visible points' pixels and 3D median in the last frame it had ``min_visible`` of
+    # them: where a wholly lost RoI is searched for new seeds.
+    last_seen: list[tuple[np.ndarray, np.ndarray] | None] = field(default_factory=list)
     centres: list[CarriedCentre | None] | None = None  # per RoI, in the canonical frame; None before t = 0's flow
 
     def tool_index(self) -> int | None:
@@ -447,6 +456,7 @@ class FlowGenerator:
             reseeded=np.zeros(0, dtype=np.int64),
             history=[xyz.copy()],
         )
+        self._remember_extents(self._episode)
         if cfg.tool_roi in names:
             ti = list(names).index(cfg.tool_roi)
             members = roi_of_point == ti
@@ -555,10 +565,20 @@ class FlowGenerator:
         ep.uv[ok] = state.uv[ok]
         ep.visible = ok
         ep.lost_for = np.where(ok, 0, ep.lost_for + 1)
+        self._remember_extents(ep)
+
+    def _remember_extents(self, ep: _Episode) -> None:
+        if not ep.last_seen:
+            ep.last_seen = [None] * len(ep.radius)
+        for i in range(len(ep.radius)):
+            vis = (ep.roi_of_point == i) & ep.visible
+            if vis.sum() >= self.config.min_visible:
+                ep.last_seen[i] = (ep.uv[vis].copy(), np.median(ep.xyz[vis], axis=0))
 
     def _reseed(self, ep: _Episode, rgbd: RgbdFrame, rgb: np.ndarray) -> np.ndarray:
         """Replace points lost for ``reseed_after`` frames with new seeds inside their RoI's current
-        extent; returns the replaced indices."""
+        extent (the tool RoI's last seen one when it is wholly lost), as many as there is room for;
+        returns the replaced indices."""
         cfg = self.config
         due = np.flatnonzero(ep.lost_for >= cfg.reseed_after)
         if len(due) == 0:
@@ -569,10 +589,16 @@ class FlowGenerator:
         for i in np.unique(ep.roi_of_point[due]):
             members = ep.roi_of_point == i
             vis = members & ep.visible
-            if vis.sum() < cfg.min_visible:
-                continue  # no current extent to seed in: the RoI stays at its last known place
+            if vis.sum() >= cfg.min_visible:
+                extent_uv, centre = ep.uv[vis], np.median(ep.xyz[vis], axis=0)
+            elif self.spec.names[i] == cfg.tool_roi and ep.last_seen and ep.last_seen[i] is not None:
+                # Wholly lost (a gripper whose points all slid onto the peg it holds): search where
+                # it was last seen, or it would stay lost for the rest of the episode.
+                extent_uv, centre = ep.last_seen[i]
+            else:
+                continue  # never seen since t = 0: the RoI stays at its last known place
             lost = due[ep.roi_of_point[due] == i]
-            box = Box.from_points(ep.uv[vis], margin=cfg.reseed_box_margin).clipped(k.width, k.height)
+            box = Box.from_points(extent_uv, margin=cfg.reseed_box_margin).clipped(k.width, k.height)
             if box is None:
                 continue
             x0, y0 = int(box.x), int(box.y)
@@ -580,7 +606,6 @@ class FlowGenerator:
             sub_depth = rgbd.depth[y0:y1, x0:x1]
             vs, us = np.mgrid[y0:y1, x0:x1]
             pts = lift(np.stack([us.ravel(), vs.ravel()], axis=1).astype(float), sub_depth.ravel(), k)
-            centre = np.median(ep.xyz[vis], axis=0)
             limit = 1.5 * ep.radius[i] + cfg.extent_margin
             with np.errstate(invalid="ignore"):
                 good = (
@@ -611,13 +636,13 @@ class FlowGenerator:
                 if r > 0:
                     taken = cv2.dilate(taken, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
                 mask &= taken == 0
-            if mask.sum() < len(lost):
+            if mask.sum() < min(len(lost), cfg.min_visible):
                 continue
             crop = np.ascontiguousarray(rgb[y0:y1, x0:x1])
             if cfg.min_colour_share > 0:
                 bins = _colour_bin(cv2.cvtColor(crop, cv2.COLOR_RGB2HSV).reshape(-1, 3)).reshape(mask.shape)
                 mask &= ep.colour_share[i][bins] >= cfg.min_colour_share
-                if mask.sum() < len(lost):
+                if mask.sum() < min(len(lost), cfg.min_visible):
                     continue
             gray = cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY)
             uv = _sample_points(gray, mask, len(lost), cfg.seed_quality, rng) + np.array([x0, y0])

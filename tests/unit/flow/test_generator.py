@@ -112,6 +112,38 @@ def test_lost_points_are_reseeded_inside_the_rois_current_extent() -> None:
     assert flow.visible[reseeded].all() and np.allclose(flow.points[reseeded, 2], 0.05, atol=2e-3)
 
 
+def test_points_are_reseeded_even_where_fewer_pixels_are_free_than_points_were_lost() -> None:
+    # A gripper closing on a peg: most of the RoI is covered, a strip of it still shows. The lost
+    # points re-seed on what is free rather than waiting for room for all of them (which may never come).
+    scene = two_object_scene()
+    gen, _ = _start(scene, FlowConfig(points_per_roi=200, reseed_after=2))
+    obj = scene.get("object")
+    hole = Box(obj.u + 4, obj.v, obj.size - 4, obj.size)  # all but a 4 px strip (144 px) reads no depth
+    for t in (1, 2):
+        flow = gen.step(*scene.render(holes=[hole]), t * STEP_NS)
+    reseeded = gen.reseeded[gen.reseeded >= flow.counts[0]]  # the object's
+    assert len(reseeded) >= 50
+    assert Box(obj.u - 1, obj.v - 1, 6, obj.size + 2).contains(gen.point_pixels[reseeded]).all()  # on the strip
+    assert flow.roi_visible("object").sum() < 200  # not all of them: there is no room
+
+
+def test_a_wholly_lost_gripper_is_searched_for_where_it_was_last_seen() -> None:
+    # Every point of the tool RoI lost at once (all slid onto what it holds): without a search where
+    # it was last seen, it would stay lost for the rest of the episode. Other RoIs only wait.
+    scene = two_object_scene()
+    gen, _ = _start(scene, FlowConfig(points_per_roi=24, reseed_after=2, tool_roi="object"))
+    obj = scene.get("object")
+    for t in (1, 2, 3):
+        flow = gen.step(*scene.render(hidden=("object", "target")), t * STEP_NS)
+    assert not roi_summaries(flow)["object"].visible
+    obj.u += 1  # back in view, a pixel on
+    for t in (4, 5, 6):
+        flow = gen.step(*scene.render(), t * STEP_NS)
+    assert flow.roi_visible("object")[:-1].sum() >= 12  # its tracked points, the tool point aside
+    assert (gen.seeded_at[flow.counts[0]:flow.counts[0] + 24] > 0).sum() >= 12
+    assert (gen.seeded_at[: flow.counts[0]] == 0).all()  # the target was never searched for
+
+
 def test_a_reference_that_does_not_match_the_scene_raises() -> None:
     scene = two_object_scene()
     gen = FlowGenerator(scene.spec(), FlowConfig(points_per_roi=24))
