@@ -228,7 +228,7 @@ class LockstepSim:
 # --- training and evaluation ------------------------------------------------------------------------------
 def evaluate(learner: RLPDLearner, sim: LockstepSim, seeds: Sequence[int]) -> dict[str, Any]:
     """Deterministic policy on ``seeds`` (no learning); episodes whose flow cannot start are counted apart."""
-    successes, returns, lengths, progress, skipped = [], [], [], [], []
+    successes, returns, lengths, progress, skipped, episodes = [], [], [], [], [], []
     for seed in seeds:
         if not sim.reset(seed):
             skipped.append(seed)
@@ -242,11 +242,14 @@ def evaluate(learner: RLPDLearner, sim: LockstepSim, seeds: Sequence[int]) -> di
         progress.append(sim.max_progress)
         returns.append(total)
         lengths.append(steps)
+        episodes.append({"seed": int(seed), "success": successes[-1], "max_progress": round(float(progress[-1]), 4),
+                         "return": round(total, 4), "steps": steps})
     n = len(successes)
     return {"episodes": n, "successes": int(sum(successes)), "success_rate": (sum(successes) / n) if n else 0.0,
             "mean_return": float(np.mean(returns)) if returns else 0.0,
             "mean_length": float(np.mean(lengths)) if lengths else 0.0,
-            "mean_max_progress": float(np.mean(progress)) if progress else 0.0, "skipped_seeds": skipped}
+            "mean_max_progress": float(np.mean(progress)) if progress else 0.0, "skipped_seeds": skipped,
+            "per_episode": episodes}  # which seeds fail, and how far they got
 
 
 @dataclass

@@ -89,6 +89,10 @@ def test_a_tiny_run_trains_and_evaluates(setup: dict, kind: str) -> None:
     assert result.critic_updates == 2 * (40 - 8 + 1) and result.actor_updates == 40 - 8 + 1  # UTD 2 from step 8
     assert [p["env_steps"] for p in result.curve][-1] == 40 and len(result.curve) >= 2  # intermediate + final
     assert result.curve[0]["episodes"] + len(result.curve[0]["skipped_seeds"]) == 1
+    per_episode = result.final["per_episode"]  # which evaluation seeds failed, and how far they got
+    assert len(per_episode) == result.final["episodes"]
+    assert sum(e["success"] for e in per_episode) == result.final["successes"]
+    assert all(0 < e["steps"] <= 15 and 0.0 <= e["max_progress"] <= 1.0 for e in per_episode)
     assert sum(e["steps"] for e in result.episodes) <= 40 and all(e["steps"] <= 15 for e in result.episodes)
     assert all(np.isfinite(v) for v in result.last_metrics.values()) and result.timings_s["update"] > 0
 
