@@ -596,7 +596,7 @@ class FlowGenerator:
                 # it was last seen, or it would stay lost for the rest of the episode.
                 extent_uv, centre = ep.last_seen[i]
             else:
-                continue  # never seen since t = 0: the RoI stays at its last known place
+                continue  # too few points to say where it is now: it keeps its last known place until seen again
             lost = due[ep.roi_of_point[due] == i]
             box = Box.from_points(extent_uv, margin=cfg.reseed_box_margin).clipped(k.width, k.height)
             if box is None:
