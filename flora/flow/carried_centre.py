@@ -46,6 +46,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flora.flow.rigid import kabsch
+
 __all__ = ["CarriedCentre"]
 
 
@@ -112,21 +114,18 @@ def _rigid_motion(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np
     spread = np.linalg.svd(before - before.mean(axis=0), compute_uv=False)
     if spread[1] / np.sqrt(len(before)) < _MIN_SPREAD:
         return None
-    rotation, translation = _kabsch(before, after)
+    rotation, translation = _fit(before, after)
     residual = np.linalg.norm(before @ rotation.T + translation - after, axis=1)
     keep = residual <= max(3.0 * float(np.median(residual)), _TRIM_FLOOR)
     if keep.sum() < max(_MIN_FIT_POINTS, _MIN_INLIERS * len(before)):
         return None
-    rotation, translation = _kabsch(before[keep], after[keep])
+    rotation, translation = _fit(before[keep], after[keep])
     residual = np.linalg.norm(before @ rotation.T + translation - after, axis=1)
     if (residual <= max(3.0 * float(np.median(residual[keep])), _TRIM_FLOOR)).mean() < _MIN_INLIERS:
         return None
     return rotation, translation
 
 
-def _kabsch(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    mean_b, mean_a = before.mean(axis=0), after.mean(axis=0)
-    u, _, vt = np.linalg.svd((before - mean_b).T @ (after - mean_a))
-    flip = np.sign(np.linalg.det(vt.T @ u.T))
-    rotation = vt.T @ np.diag([1.0, 1.0, flip]) @ u.T
-    return rotation, mean_a - mean_b @ rotation.T
+def _fit(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    rotation, translation = kabsch(before[None], after[None])
+    return rotation[0], translation[0]

@@ -62,6 +62,7 @@ from flora.flow.canonical import CanonicalFrame, Plane, build_frame, fit_plane
 from flora.flow.carried_centre import CarriedCentre
 from flora.flow.motion_flow import MotionFlow
 from flora.flow.relocate import Relocator, RoiLocation, SiftRelocator, check_rgb
+from flora.flow.rigid import kabsch
 from flora.flow.roi import Box, RoiSpec, pixel_owner
 from flora.flow.tool_point import ToolPoint
 from flora.flow.tracker import LKTracker, PointTracker, RgbdFrame, TrackState
@@ -764,27 +765,15 @@ def rigid_inliers(
     motion most of them share (RANSAC over 3-point Kabsch fits, refitted on the best inliers)."""
     n = len(a)
     idx = np.argpartition(rng.random((hypotheses, n)), 3, axis=1)[:, :3]  # 3 distinct points each
-    rot, trans = _kabsch(a[idx], b[idx])  # (H, 3, 3), (H, 3)
+    rot, trans = kabsch(a[idx], b[idx])  # (H, 3, 3), (H, 3)
     pred = np.einsum("hij,nj->hni", rot, a) + trans[:, None, :]
     counts = (np.linalg.norm(pred - b[None], axis=2) < threshold).sum(axis=1)
     best = int(np.argmax(counts))
     inliers = np.linalg.norm(pred[best] - b, axis=1) < threshold
     if inliers.sum() >= 3:
-        rot, trans = _kabsch(a[inliers][None], b[inliers][None])
+        rot, trans = kabsch(a[inliers][None], b[inliers][None])
         inliers = np.linalg.norm(a @ rot[0].T + trans[0] - b, axis=1) < threshold
     return inliers
-
-
-def _kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rotations and translations ``b ≈ R a + t`` for batches (H, M, 3)."""
-    ca, cb = a.mean(axis=1, keepdims=True), b.mean(axis=1, keepdims=True)
-    h = np.einsum("hmi,hmj->hij", a - ca, b - cb)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.einsum("hij,hjk->hik", vt.transpose(0, 2, 1), u.transpose(0, 2, 1))))
-    fix = np.ones((len(a), 3))
-    fix[:, 2] = d
-    rot = np.einsum("hji,hj,hkj->hik", vt, fix, u)
-    return rot, cb[:, 0] - np.einsum("hij,hj->hi", rot, ca[:, 0])
 
 
 def _sample_points(gray: np.ndarray, mask: np.ndarray, n: int, quality: float, rng: np.random.Generator) -> np.ndarray:
