@@ -221,9 +221,9 @@ class _Episode:
     seeded_at: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     reseeded: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     tool: ToolPoint | None = None  # the tool RoI's tip, added to the flow after that RoI's points
-    # Per RoI, its visible points' pixels and 3D median in the last frame it had ``min_visible`` of
-    # them: where a wholly lost RoI is searched for new seeds.
-    last_seen: list[tuple[np.ndarray, np.ndarray] | None] = field(default_factory=list)
+    # The tool RoI's visible points' pixels and 3D median in the last frame it had ``min_visible`` of
+    # them: where it is searched for new seeds once wholly lost.
+    tool_last_seen: tuple[np.ndarray, np.ndarray] | None = None
     centres: list[CarriedCentre | None] | None = None  # per RoI, in the canonical frame; None before t = 0's flow
 
     def tool_index(self) -> int | None:
@@ -457,7 +457,7 @@ class FlowGenerator:
             reseeded=np.zeros(0, dtype=np.int64),
             history=[xyz.copy()],
         )
-        self._remember_extents(self._episode)
+        self._remember_tool_extent(self._episode)
         if cfg.tool_roi in names:
             ti = list(names).index(cfg.tool_roi)
             members = roi_of_point == ti
@@ -566,15 +566,14 @@ class FlowGenerator:
         ep.uv[ok] = state.uv[ok]
         ep.visible = ok
         ep.lost_for = np.where(ok, 0, ep.lost_for + 1)
-        self._remember_extents(ep)
+        self._remember_tool_extent(ep)
 
-    def _remember_extents(self, ep: _Episode) -> None:
-        if not ep.last_seen:
-            ep.last_seen = [None] * len(ep.radius)
-        for i in range(len(ep.radius)):
-            vis = (ep.roi_of_point == i) & ep.visible
-            if vis.sum() >= self.config.min_visible:
-                ep.last_seen[i] = (ep.uv[vis].copy(), np.median(ep.xyz[vis], axis=0))
+    def _remember_tool_extent(self, ep: _Episode) -> None:
+        if self.config.tool_roi not in self.spec.names:
+            return
+        vis = (ep.roi_of_point == self.spec.names.index(self.config.tool_roi)) & ep.visible
+        if vis.sum() >= self.config.min_visible:
+            ep.tool_last_seen = (ep.uv[vis].copy(), np.median(ep.xyz[vis], axis=0))
 
     def _reseed(self, ep: _Episode, rgbd: RgbdFrame, rgb: np.ndarray) -> np.ndarray:
         """Replace points lost for ``reseed_after`` frames with new seeds inside their RoI's current
@@ -592,10 +591,10 @@ class FlowGenerator:
             vis = members & ep.visible
             if vis.sum() >= cfg.min_visible:
                 extent_uv, centre = ep.uv[vis], np.median(ep.xyz[vis], axis=0)
-            elif self.spec.names[i] == cfg.tool_roi and ep.last_seen and ep.last_seen[i] is not None:
+            elif self.spec.names[i] == cfg.tool_roi and ep.tool_last_seen is not None:
                 # Wholly lost (a gripper whose points all slid onto the peg it holds): search where
                 # it was last seen, or it would stay lost for the rest of the episode.
-                extent_uv, centre = ep.last_seen[i]
+                extent_uv, centre = ep.tool_last_seen
             else:
                 continue  # too few points to say where it is now: it keeps its last known place until seen again
             lost = due[ep.roi_of_point[due] == i]
