@@ -10,6 +10,7 @@ import time
 
 import rclpy
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -37,7 +38,7 @@ class _Session:
 
 
 def publish_bool(topic: str, value: bool, wait_s: float = 5.0) -> tuple[bool, str]:
-    """Publish one Bool once someone listens (up to ``wait_s``); (delivered to a listener, message)."""
+    """Publish one Bool once someone listens (up to ``wait_s``) and wait for its ack; (delivered, message)."""
     from std_msgs.msg import Bool
 
     session = _Session()
@@ -45,9 +46,13 @@ def publish_bool(topic: str, value: bool, wait_s: float = 5.0) -> tuple[bool, st
         pub = session.node.create_publisher(Bool, topic, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         heard = session.spin_until(lambda: pub.get_subscription_count() >= 1, wait_s)
         pub.publish(Bool(data=value))
-        session.spin_until(lambda: False, 0.3)  # let the reliable write reach the reader before we leave
-        return heard, (f"published {str(value).lower()} on {topic}" if heard else
-                       f"nobody subscribes {topic} (is the graph running, on this ROS_DOMAIN_ID?); published anyway")
+        if not heard:
+            return False, (f"nobody subscribes {topic} (is the graph running, on this ROS_DOMAIN_ID?); "
+                           "published anyway")
+        # Leaving before the reader acknowledged loses the sample (a fixed 0.3 s wait did, under load in CI).
+        if not pub.wait_for_all_acked(Duration(seconds=wait_s)):
+            return False, f"published {str(value).lower()} on {topic}, but no subscriber acknowledged it in {wait_s} s"
+        return True, f"published {str(value).lower()} on {topic}"
     finally:
         session.close()
 
