@@ -17,7 +17,11 @@ tracker takes its RoiArray (matched by ``episode``) and starts the generator fro
 the same frame; frames wait (at most ``roi_wait_frames``) until the RoiArray arrives. An RoiArray
 without RoIs is the roi node's "relocation failed": the episode is skipped. RoIs relocated on a
 later frame than the tracker's first (the roi node missed frames) start the episode on that later
-frame; RoIs from an earlier frame are used with a warning.
+frame; RoIs from an earlier frame are used with a warning. An RoiArray for a newer episode than any
+START heard here, relocated on a frame the tracker still has, starts that episode there (with a
+warning): the roi node heard a START this node missed (a volatile event published before this
+node's subscription had matched the publisher, which a loaded machine makes likely); that START,
+if it comes later, is then ignored rather than starting the episode twice.
 
 Rerun: ``rerun`` names an .rrd file to log each frame, the RoIs and the tracked points to.
 """
@@ -79,9 +83,15 @@ class TrackerNode(Node):
             else None
         spec = RoiSpec.load(self.cfg.roi_spec)
         self.episodes = EpisodeFlow(FlowGenerator(spec, self.cfg.flow, relocator), implicit_start=False)
-        self.recent: deque = deque(maxlen=REPLAY_FRAMES)
+        # Topic mode keeps as many recent frames as it would hold for an RoiArray: one for a START this
+        # node missed (see the module docstring) comes after the roi node's relocation.
+        self.recent: deque = deque(maxlen=max(REPLAY_FRAMES, self.cfg.roi_wait_frames)
+                                   if self.cfg.roi_source == "topic" else REPLAY_FRAMES)
+        self.first_stamp: int | None = None  # of the first frame this node received
         self.held: deque = deque()  # roi_source topic: frames waiting for their episode's RoiArray
         self.given: dict[int, tuple[int, dict | None]] = {}  # episode → (stamp, RoIs; None: relocation failed)
+        self.latest_start: int | None = None  # the newest episode started, by its START or its RoiArray
+        self.started_by_rois: set[int] = set()  # episodes whose START was not heard before their RoiArray
         self.frames = 0
         self.failures = 0
         self.viz = None
@@ -105,22 +115,42 @@ class TrackerNode(Node):
                                f"{self.cfg.flora.rgbd} → {self.cfg.flora.flow}")
 
     def on_event(self, msg) -> None:
-        stamp = convert.stamp_ns_of(msg)
-        self.episodes.on_event(msg.event, msg.episode, stamp)
-        if msg.event == convert.EPISODE_START:
-            # Frames of this episode that arrived before its START went nowhere or into the old
-            # episode (or wait for an older episode's RoIs, which can no longer start): run them
-            # again, now as the new episode's first frames.
-            held = list(self.held)
-            self.held.clear()
-            dropped = sum(convert.stamp_ns_of(m) < stamp for m in held)
-            if dropped:
-                self.get_logger().error(f"episode {msg.episode} started while {dropped} frames still waited for an "
-                                        "earlier episode's RoIs: those frames are dropped")
-            late = {id(m): m for m in [*self.recent, *held] if convert.stamp_ns_of(m) >= stamp}
-            self.recent.clear()
-            for frame in sorted(late.values(), key=convert.stamp_ns_of):
-                self.process(frame)
+        stamp, episode = convert.stamp_ns_of(msg), int(msg.episode)
+        if msg.event == convert.EPISODE_START and episode in self.started_by_rois:
+            self.get_logger().info(f"episode {episode}: its START came after its RoiArray, which started it")
+            return
+        if msg.event != convert.EPISODE_START:
+            self.episodes.on_event(msg.event, episode, stamp)
+            return
+        self.start_episode(episode, stamp)
+
+    def start_episode(self, episode: int, stamp: int) -> None:
+        self.episodes.on_event(convert.EPISODE_START, episode, stamp)
+        self.latest_start = episode if self.latest_start is None else max(self.latest_start, episode)
+        # Frames of this episode that arrived before its START went nowhere or into the old
+        # episode (or wait for an older episode's RoIs, which can no longer start): run them
+        # again, now as the new episode's first frames.
+        held = list(self.held)
+        self.held.clear()
+        dropped = sum(convert.stamp_ns_of(m) < stamp for m in held)
+        if dropped:
+            self.get_logger().error(f"episode {episode} started while {dropped} frames still waited for an "
+                                    "earlier episode's RoIs: those frames are dropped")
+        late = {id(m): m for m in [*self.recent, *held] if convert.stamp_ns_of(m) >= stamp}
+        self.recent.clear()
+        for frame in sorted(late.values(), key=convert.stamp_ns_of):
+            self.process(frame)
+
+    def start_missed(self, episode: int, stamp: int) -> bool:
+        """An RoiArray of a newer episode than any START heard, relocated on a frame still here."""
+        if self.latest_start is not None and episode <= self.latest_start:
+            return False
+        if any(convert.stamp_ns_of(m) == stamp for m in [*self.recent, *self.held]):
+            return True
+        if self.first_stamp is not None and stamp >= self.first_stamp:  # not an old, latched RoiArray
+            self.get_logger().error(f"episode {episode}: no START heard, and frame {stamp}, where the roi node "
+                                    "relocated, is no longer kept: the episode is skipped here")
+        return False
 
     def on_rois(self, msg) -> None:
         stamp = convert.stamp_ns_of(msg)
@@ -132,12 +162,23 @@ class TrackerNode(Node):
         self.given[int(msg.episode)] = (stamp, rois)
         for old in sorted(self.given)[:-8]:  # a few recent episodes are enough
             del self.given[old]
+        episode = int(msg.episode)
+        if self.start_missed(episode, stamp):
+            self.get_logger().warning(f"episode {episode}: no START heard; it starts on frame {stamp}, where the roi "
+                                      "node relocated")
+            self.started_by_rois.add(episode)
+            for old in sorted(self.started_by_rois)[:-8]:
+                self.started_by_rois.discard(old)
+            self.start_episode(episode, stamp)
+            return
         held = list(self.held)
         self.held.clear()
         for frame in held:  # in arrival order; a frame of a later episode may be held again
             self.process(frame)
 
     def on_frame(self, msg) -> None:
+        if self.first_stamp is None:
+            self.first_stamp = convert.stamp_ns_of(msg)
         self.recent.append(msg)
         self.process(msg)
 

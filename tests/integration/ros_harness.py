@@ -42,14 +42,15 @@ class TestParticipant:
     def publisher(self, msg_type: type, topic: str):
         return self.node.create_publisher(msg_type, topic, RELIABLE)
 
-    def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str | Callable[[], str]) -> None:
+        """Spin until ``condition``; ``what`` names it in the error (a callable: read when it fails, with counts)."""
         deadline = time.monotonic() + timeout_s
         while not condition():
             for launcher in self.launchers:
                 if launcher.poll():
-                    raise RuntimeError(f"while waiting for {what}: {launcher.failure}")
+                    raise RuntimeError(f"while waiting for {what() if callable(what) else what}: {launcher.failure}")
             if time.monotonic() > deadline:
-                raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
+                raise TimeoutError(f"timed out after {timeout_s} s waiting for {what() if callable(what) else what}")
             self.executor.spin_once(timeout_sec=0.02)
 
     def spin_for(self, seconds: float) -> None:

@@ -34,20 +34,20 @@ def player(bag: Path, **parameters) -> dict:
             "parameters": {"bag": str(bag), "wait_timeout_s": 60.0, **parameters}}
 
 
-def pipeline(spec: Path, tmp_path: Path) -> list[dict]:
+def pipeline(spec: Path, tmp_path: Path, tracker_remappings: dict | None = None) -> list[dict]:
     return [
         {"name": "camera", "module": "flora_nodes.camera", "parameters": {"rerun": str(tmp_path / "camera.rrd")}},
         {"name": "roi", "module": "flora_nodes.roi",
          "parameters": {"roi_spec": str(spec), "rerun": str(tmp_path / "roi.rrd")}},
-        {"name": "tracker", "module": "flora_nodes.tracker",
+        {"name": "tracker", "module": "flora_nodes.tracker", "remappings": tracker_remappings or {},
          "parameters": {"roi_spec": str(spec), "roi_source": "topic", "rerun": str(tmp_path / "tracker.rrd")}},
     ]
 
 
-def wait_for_pipeline(participant, rgbd_subscribers: int = 2) -> None:
+def wait_for_pipeline(participant, rgbd_subscribers: int = 2, event_subscribers: int = 2) -> None:
     node = participant.node
     participant.spin_until(lambda: node.count_subscribers(FLORA.rgbd) >= rgbd_subscribers  # roi, tracker (, test)
-                           and node.count_subscribers(FLORA.episode_event) >= 2
+                           and node.count_subscribers(FLORA.episode_event) >= event_subscribers
                            and node.count_subscribers(CAM.color) >= 1 and node.count_subscribers(CAM.depth) >= 1
                            and node.count_subscribers(FLORA.rois) >= 2 and node.count_publishers(FLORA.rois) >= 1,
                            90, "camera, roi and tracker")
@@ -72,7 +72,9 @@ def test_bag_replay_gives_one_flow_per_frame_with_roi_node_rois(tmp_path: Path, 
                                                                            FLORA.episode_event])],
                                           tmp_path / "logs_player", ros_env))
         participant.spin_until(lambda: replay.finished, 120, "the bag to be played")
-        participant.spin_until(lambda: len(flows) >= len(frames) == len(recorded), 120, "a flow for every frame")
+        participant.spin_until(lambda: len(flows) >= len(frames) == len(recorded), 120,
+                               lambda: f"a flow for every frame ({len(recorded)} recorded, {len(frames)} frames, "
+                                       f"{len(flows)} flows)")
         participant.spin_for(0.5)  # nothing more may come
         # Late joiner: the roi node's RoiArray is latched (transient local).
         late = []
@@ -101,6 +103,40 @@ def test_bag_replay_gives_one_flow_per_frame_with_roi_node_rois(tmp_path: Path, 
     assert camera["/camera/rgb"] == camera["/camera/depth"] == len(frames)
     assert roi["/camera/rois"] == 1
     assert tracker["/flow/points"] == len(flows) and tracker["/camera/rois"] == 1
+
+
+def test_a_start_the_tracker_missed_is_taken_from_the_roi_nodes_rois(tmp_path: Path, ros_env: dict,
+                                                                     participant) -> None:
+    """The tracker never hears the START (its event topic remapped away), the roi node does: the
+    RoiArray starts the episode on the frame it was relocated on, and every frame gets its flow."""
+    from flora_msgs.msg import FlowState, RgbdFrame, RoiArray
+
+    spec = tmp_path / "box_open.roi.yaml"
+    assert flora_main(["roi", "from-sim", "--task", "box_open", "--out", str(spec)]) == 0
+    bag = record_bag(tmp_path / "bags")
+    frames = participant.record(RgbdFrame, FLORA.rgbd)
+    flows = participant.record(FlowState, FLORA.flow)
+    rois = participant.record(RoiArray, FLORA.rois)
+    graph = participant.watch(launch(pipeline(spec, tmp_path, {FLORA.episode_event: "/flora/unheard_events"}),
+                                     tmp_path / "logs", ros_env))
+    replay = None
+    try:
+        wait_for_pipeline(participant, rgbd_subscribers=3, event_subscribers=1)
+        replay = participant.watch(launch([player(bag, rate=1.0, wait_for=[CAM.color, CAM.depth, CAM.camera_info,
+                                                                           FLORA.episode_event])],
+                                          tmp_path / "logs_player", ros_env))
+        participant.spin_until(lambda: replay.finished, 120, "the bag to be played")
+        participant.spin_until(lambda: len(flows) >= len(frames) > 0, 120,
+                               lambda: f"a flow for every frame ({len(frames)} frames, {len(flows)} flows)")
+        participant.spin_for(0.5)
+    finally:
+        graph.stop()
+        if replay is not None:
+            replay.stop()
+    assert len(rois) == 1 and convert.stamp_ns_of(rois[0]) == convert.stamp_ns_of(frames[0])
+    assert [convert.stamp_ns_of(m) for m in flows] == [convert.stamp_ns_of(m) for m in frames]
+    assert [m.step for m in flows] == list(range(len(flows))) and {m.episode for m in flows} == {1}
+    assert "no START heard" in node_log(graph, "tracker")
 
 
 def test_a_reference_that_does_not_match_the_scene_fails_loudly(tmp_path: Path, ros_env: dict, participant) -> None:
