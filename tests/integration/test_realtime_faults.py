@@ -179,23 +179,31 @@ def test_reward_node_scores_no_episode_it_joined_mid_way(tmp_path: Path, ros_env
         participant.spin_until(lambda: flows_pub.get_subscription_count() >= 1
                                and success_pub.get_subscription_count() >= 1
                                and participant.node.count_publishers("/flora/reward") >= 1, 60, "the reward nodes")
-        participant.spin_for(0.3)
         flows = approach(8)
-        # Episode 1 as a restarted node sees it: from step 3 on (steps 0-2 went to its predecessor).
-        # Episode 2 from its first frame.
-        for episode, first in ((1, 3), (2, 0)):
-            for step in range(first, len(flows)):
+
+        def send(episode: int, first: int, last: int) -> None:
+            for step in range(first, last):
                 stamp = episode * 10_000_000_000 + step * 100_000_000
                 success_pub.publish(convert.to_ros("flora_msgs/msg/SuccessSignal", convert.success_signal_fields(
                     False, "test", stamp, episode, step)))
                 flows_pub.publish(convert.to_ros("flora_msgs/msg/FlowState", convert.flow_state_fields(
                     flows[step], stamp, episode, step)))
-        participant.spin_until(lambda: len(rewards) >= len(flows) - 1, 30, "the rewards of episode 2")
+
+        # Whole two-frame episodes until one is rewarded: every link has matched (a message sent before
+        # that is lost, and a lost first frame would make any episode look joined mid-way).
+        warm = participant.warm_up(lambda e: send(e, 0, 2), lambda e: any(r.episode == e for r in rewards), 60,
+                                   "the reward topic")
+        rewards.clear()
+        # Episode warm+1 as a restarted node sees it: from step 3 on (steps 0-2 went to its predecessor).
+        # Episode warm+2 from its first frame.
+        for episode, first in ((warm + 1, 3), (warm + 2, 0)):
+            send(episode, first, len(flows))
+        participant.spin_until(lambda: len(rewards) >= len(flows) - 1, 30, "the rewards of the second episode")
         participant.spin_for(0.5)
     finally:
         launcher.stop()
-    assert [(r.episode, r.step) for r in rewards] == [(2, s) for s in range(1, len(flows))]
-    assert "joined episode 1 at step 3" in node_log(launcher, "reward")
+    assert [(r.episode, r.step) for r in rewards] == [(warm + 2, s) for s in range(1, len(flows))]
+    assert f"joined episode {warm + 1} at step 3" in node_log(launcher, "reward")
 
 
 def test_hardware_reset_goes_home_and_waits_for_the_operator(tmp_path: Path, ros_env: dict) -> None:

@@ -109,7 +109,12 @@ def test_actions_move_the_arm_and_bad_actions_hold(tmp_path: Path, ros_env: dict
         from geometry_msgs.msg import PoseStamped
 
         targets = participant.record(PoseStamped, "/cartesian_impedance_controller/equilibrium_pose")
+        for _ in range(50):  # hold actions until a target reaches us: a new subscription matches late under load
+            learner.act([0.0, 0.0, 0.0])
+            if targets:
+                break
         participant.spin_for(0.3)
+        targets.clear()
         for _ in range(15):
             learner.act([0.03, 0.0, 0.0])
         target_x = np.array([sensors.pose_from_msg(m)[0][0] for m in targets])
