@@ -83,10 +83,12 @@ def test_camera_node_on_replayed_bags(tmp_path: Path, ros_env: dict, participant
         participant.spin_until(lambda: participant.node.count_publishers("/flora/rgbd") >= 1
                                and participant.node.count_subscribers(TOPICS["color"]) >= 1, 60, "the camera node")
         participant.spin_for(0.5)  # our subscription matched on the camera's side too
+        # The player's default start delay: the camera's subscriptions match the player's publishers
+        # after the player sees them, and frames sent before are lost (0.3 s was too short under load).
         player = participant.watch(launch([
             {"name": "bag_player", "module": "flora_nodes.bag_player", "main": True,
-             "parameters": {"bag": str(bag), "rate": 1.0, "wait_for": list(TOPICS.values()),
-                            "start_delay_s": 0.3}}], tmp_path / "logs_player", ros_env))
+             "parameters": {"bag": str(bag), "rate": 1.0, "wait_for": list(TOPICS.values())}}],
+            tmp_path / "logs_player", ros_env))
         emitted = [i for i in range(FRAMES) if i not in (COLOR_ONLY, DEPTH_ONLY, MISSING)]
 
         def counts() -> dict[str, int]:
