@@ -79,6 +79,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="CHILD=PARENT",
         help="CHILD is attached to PARENT at the start of an episode (e.g. handle=box)",
     )
+    make.add_argument(
+        "--fixed",
+        action="append",
+        default=[],
+        metavar="ROI",
+        help="ROI never moves during an episode (a fixture, a socket): the flow keeps its t = 0 position",
+    )
     make.add_argument("--task", default="", help="task name recorded in the spec")
     make.add_argument("--out", type=Path, required=True, help="spec file to write (*.roi.yaml)")
     make.set_defaults(run=run_make)
@@ -155,6 +162,7 @@ def run_make(args: argparse.Namespace) -> int:
             moves_with=dict(_pairs(args.moves_with, "--moves-with")),
             depth=depth,
             snap_x=args.snap_x,
+            fixed=args.fixed,
             notes=f"made by `flora roi make` from {args.image.name}",
         )
     except (ValueError, RoiSpecError) as exc:

@@ -41,6 +41,12 @@ RoI: a gripper moves on its own, so it is searched for in the box where it was l
 Meta-World peg-insert-side, rotated 30°, every gripper point slid onto the peg it held, and the
 gripper stayed lost for the rest of the episode).
 
+Fixed RoIs (``RoiSpec.fixed``: a fixture, a socket, a Meta-World task's static base): their points
+keep their t = 0 positions and their carried centre stays where it started; only their visibility
+is tracked. Tracking one can only add error, and an arm passing in front of it added a lot: on
+Meta-World peg-insert-side the red arm hid the box, the box's points slid onto the arm's red links,
+which the colour gate cannot tell from the box face, and its centre drifted 27 cm.
+
 Frames out of order: a stamp that is not later than the last one raises :class:`StaleFrameError`
 and changes nothing, so a caller can log it and go on with the next frame (the node drops it, the
 bag replay counts and skips it). Depth is float metres (NaN or 0 for no reading) or uint16
@@ -76,14 +82,15 @@ class StaleFrameError(FlowError):
     """A frame whose stamp is not later than the last processed one; it was ignored."""
 
 
-GENERATOR_VERSION = 8
+GENERATOR_VERSION = 9
 """Bumped when the generator's output changes for the same input and config, so caches of its flows
 (:mod:`flora.eval.flow_cache`) know theirs are stale. 2: the tool point; 3: its tip at t = 0 is the
 middle of the lowest surface, not its mean; 4: the tip follows the RoI's turn about the table's normal; 5: only
 with ``tool_turns`` (off by default: version 3's tip); 6: each RoI's carried centre; 7: a centre moves by
 its RoI's rigid motion where one fits, and re-seeded points are carried back by it; 8: lost points
 re-seed where there is room for only some of them, and a wholly lost tool RoI is searched for where it
-was last seen."""
+was last seen; 9: the spec's fixed RoIs keep their t = 0 points and centre (the bump also retires flows
+cached from specs made before RoIs could be fixed)."""
 
 
 @dataclass(frozen=True)
@@ -225,6 +232,7 @@ class _Episode:
     # them: where it is searched for new seeds once wholly lost.
     tool_last_seen: tuple[np.ndarray, np.ndarray] | None = None
     centres: list[CarriedCentre | None] | None = None  # per RoI, in the canonical frame; None before t = 0's flow
+    fixed_points: np.ndarray | None = None  # (N, 3) the t = 0 flow's points: the spec's fixed RoIs keep theirs
 
     def tool_index(self) -> int | None:
         """Where the tool point sits in the flow (right after its RoI's tracked points); None: no tool point."""
@@ -256,6 +264,9 @@ class FlowGenerator:
     ) -> None:
         self.spec = spec
         self.config = config or FlowConfig()
+        if self.config.tool_roi in spec.fixed:
+            raise FlowError(f"the tool RoI {self.config.tool_roi!r} moves by definition; it cannot be one of the "
+                            f"spec's fixed RoIs {list(spec.fixed)}")
         self.relocator = relocator or SiftRelocator()
         self.tracker = tracker or LKTracker()
         self._episode: _Episode | None = None
@@ -720,8 +731,8 @@ class FlowGenerator:
         fresh = np.zeros(len(ep.roi_of_point), dtype=bool)
         fresh[ep.reseeded] = True
         fresh = ep.with_tool(fresh, False)
-        for centre, (a, b) in zip(ep.centres, pairwise(offsets), strict=True):
-            if centre is not None:
+        for name, centre, (a, b) in zip(self.spec.names, ep.centres, pairwise(offsets), strict=True):
+            if centre is not None and name not in self.spec.fixed:
                 centre.update(points[a:b], visible[a:b], fresh[a:b], self.config.min_visible)
 
     def _flow(self, carry: bool = False) -> MotionFlow:
@@ -731,6 +742,13 @@ class FlowGenerator:
         points, visible, counts = self._flow_points()
         if carry:
             self._carry_centres(points, visible, counts)
+        if self.spec.fixed:
+            if ep.fixed_points is None:
+                ep.fixed_points = points.copy()
+            offsets = np.concatenate([[0], np.cumsum(counts)])
+            for i, name in enumerate(self.spec.names):
+                if name in self.spec.fixed:
+                    points[offsets[i] : offsets[i + 1]] = ep.fixed_points[offsets[i] : offsets[i + 1]]
         nan = np.full(3, np.nan)
         return MotionFlow(
             names=self.spec.names,

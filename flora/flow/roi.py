@@ -4,7 +4,8 @@ A spec is one YAML file (``*.roi.yaml``): the reference colour image (PNG, base6
 file travels alone), the boxes ``x, y, w, h`` in pixels of that image, and which RoIs anchor the
 canonical object-centric frame (see :mod:`flora.flow.canonical`). Optional: the aligned reference
 depth (relocation then ignores the table around each object), per-object pixel labels (seeding
-then lands on the object, not on whatever else its box holds) and ``moves_with`` links. Every
+then lands on the object, not on whatever else its box holds), ``moves_with`` links and
+``fixed: true`` on RoIs that never move during an episode. Every
 episode relocates the boxes in its first frame (:mod:`flora.flow.relocate`), so one spec serves
 every episode of the task — from the same camera view; after moving the camera, make a new one.
 
@@ -23,7 +24,10 @@ Making a spec for a real setup (about a minute)
    fixes the frame's x direction (both static at t = 0 and a few centimetres apart or more; a
    target or base as origin and the manipulated object as ``--x-toward`` is the usual choice; for
    a box-like origin add ``--snap-x short|long|edge`` to align x with its sides). A small part
-   fixed to a bigger one (a handle on a lid) is relocated with it: ``--moves-with handle=box``::
+   fixed to a bigger one (a handle on a lid) is relocated with it: ``--moves-with handle=box``. An
+   RoI that never moves during an episode (a fixture bolted to the table) can be declared
+   ``--fixed fixture``: the flow then keeps its t = 0 position, which an arm passing in front of it
+   cannot carry away::
 
        flora roi make --image ref.png --depth ref_depth.png --task box_open --out box_open.roi.yaml \\
            --box gripper=52,0,71,61 --box handle=87,81,31,32 --box box=72,81,83,81 \\
@@ -191,6 +195,9 @@ class RoiSpec:
     (H, W uint8, 0 = no RoI, i + 1 = the i-th RoI) is optional too: the pixels of each object
     inside its box (``from-sim`` writes them from the segmentation); relocation carries them into
     the new frame, so keypoints land on the object rather than on whatever else the box holds.
+    ``fixed`` names RoIs that never move during an episode (a fixture bolted to the table, a
+    socket): the flow keeps their t = 0 points and centre, so an arm passing in front of one cannot
+    carry it away (:mod:`flora.flow.generator`); their visibility is still tracked.
     """
 
     task: str
@@ -201,6 +208,7 @@ class RoiSpec:
     moves_with: Mapping[str, str] = field(default_factory=dict)
     reference_depth: np.ndarray | None = None
     reference_labels: np.ndarray | None = None
+    fixed: tuple[str, ...] = ()
     names: tuple[str, ...] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -230,6 +238,10 @@ class RoiSpec:
                     f"moves_with chains are not allowed ({child!r} -> {parent!r} -> "
                     f"{moves_with[parent]!r}); attach {child!r} to {moves_with[parent]!r}"
                 )
+        fixed = tuple(str(n) for n in self.fixed)
+        unknown = [n for n in fixed if n not in boxes]
+        if unknown:
+            raise RoiSpecError(f"fixed RoIs {unknown} are not among the RoIs {sorted(boxes)}")
         depth = self.reference_depth
         if depth is not None:
             depth = np.asarray(depth, dtype=np.float32)
@@ -249,6 +261,7 @@ class RoiSpec:
         object.__setattr__(self, "reference_depth", depth)
         object.__setattr__(self, "boxes", boxes)
         object.__setattr__(self, "moves_with", moves_with)
+        object.__setattr__(self, "fixed", tuple(n for n in boxes if n in fixed))  # in flow order
         object.__setattr__(self, "names", tuple(boxes))
 
     @property
@@ -278,6 +291,8 @@ class RoiSpec:
             entry: dict[str, Any] = {"name": n, "box": self.boxes[n].as_list()}
             if n in self.moves_with:
                 entry["moves_with"] = self.moves_with[n]
+            if n in self.fixed:
+                entry["fixed"] = True
             rois.append(entry)
         out: dict[str, Any] = {
             "format": FORMAT,
@@ -366,6 +381,7 @@ class RoiSpec:
             moves_with={str(r["name"]): str(r["moves_with"]) for r in rois if r.get("moves_with")},
             reference_depth=depth,
             reference_labels=labels,
+            fixed=tuple(str(r["name"]) for r in rois if _flag(r.get("fixed", False), f"RoI {r['name']!r} 'fixed'")),
         )
 
     @classmethod
@@ -381,6 +397,7 @@ class RoiSpec:
         depth: np.ndarray | None = None,
         labels: np.ndarray | None = None,
         snap_x: str = "",
+        fixed: Iterable[str] = (),
     ) -> RoiSpec:
         """A spec from an RGB image and boxes; anchors as ``"roi"`` or ``"roi:top|bottom|all"``."""
         items = boxes.items() if isinstance(boxes, Mapping) else boxes
@@ -393,7 +410,14 @@ class RoiSpec:
             moves_with=dict(moves_with or {}),
             reference_depth=depth,
             reference_labels=labels,
+            fixed=tuple(fixed),
         )
+
+
+def _flag(value: Any, what: str) -> bool:
+    if not isinstance(value, bool):
+        raise RoiSpecError(f"{what} must be true or false, got {value!r}")
+    return value
 
 
 def _png_base64(image: np.ndarray) -> str:

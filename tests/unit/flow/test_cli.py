@@ -87,6 +87,7 @@ def test_roi_from_sim_writes_a_loadable_spec(spec_file: Path) -> None:
     assert spec.image_size == (SIZE, SIZE) and spec.reference_depth is not None
     assert spec.reference_labels is not None and set(np.unique(spec.reference_labels)) == {0, 1, 2, 3}
     assert spec.frame.origin.roi == "box" and spec.moves_with == {"handle": "box"}
+    assert spec.fixed == ()  # the box's lid opens: not a fixed RoI
 
 
 def test_flow_extract_replays_a_bag_into_flow_states(
@@ -154,3 +155,18 @@ def test_flow_extract_reports_a_reference_that_does_not_match(
     err = capsys.readouterr().err
     assert "NO FLOW" in err and "RelocationError" in err and "score" in err
     assert list(BagReader(out).messages([FLOW_TOPIC])) == []
+
+
+def test_roi_make_writes_the_boxes_links_and_fixed_rois_a_person_gives(tmp_path: Path) -> None:
+    import cv2
+
+    image = tmp_path / "ref.png"
+    assert cv2.imwrite(str(image), np.full((48, 64, 3), 128, np.uint8))
+    out = tmp_path / "peg.roi.yaml"
+    assert main(["roi", "make", "--image", str(image), "--task", "peg", "--out", str(out),
+                 "--box", "gripper=1,1,20,12", "--box", "peg=30,20,8,16", "--box", "fixture=40,30,20,12",
+                 "--origin", "fixture", "--x-toward", "peg", "--fixed", "fixture"]) == 0
+    spec = RoiSpec.load(out)
+    assert spec.names == ("gripper", "peg", "fixture") and spec.fixed == ("fixture",) and spec.task == "peg"
+    assert main(["roi", "make", "--image", str(image), "--out", str(out), "--box", "peg=30,20,8,16",
+                 "--origin", "peg", "--x-toward", "peg", "--fixed", "hole"]) == 2  # no such RoI: refused

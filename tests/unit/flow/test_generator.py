@@ -186,3 +186,39 @@ def test_episode_events_decide_which_frames_get_flow() -> None:
     assert late.started and late.episode == 5
     again = frames.on_frame(rgb, depth, K, 4 * STEP_NS + 1)
     assert again.stale and again.flow is None and "not after" in again.error
+
+
+@pytest.mark.parametrize("fixed", [False, True], ids=["tracked", "fixed"])
+def test_a_fixed_roi_keeps_its_first_points_and_centre_but_not_its_visibility(fixed: bool) -> None:
+    # What the tracker sees of a fixture moves (its points slid onto an arm passing in front): a
+    # fixed RoI stays where it was at t = 0, exactly; a tracked one follows what it sees.
+    from dataclasses import replace
+
+    scene = two_object_scene()
+    spec = replace(scene.spec(), fixed=("target",) if fixed else ())
+    gen = FlowGenerator(spec, FlowConfig(points_per_roi=24))
+    flow0 = gen.start(*scene.render(), K, 0)
+    target = scene.get("target")
+    for t in range(1, 7):
+        target.u += 2
+        flow = gen.step(*scene.render(), t * STEP_NS)
+    if fixed:
+        np.testing.assert_array_equal(flow.roi_points("target"), flow0.roi_points("target"))
+        np.testing.assert_array_equal(flow.centre("target"), flow0.centre("target"))
+    else:
+        assert np.linalg.norm(flow.centre("target") - flow0.centre("target")) > 5e-3
+    assert flow.roi_visible("target").sum() >= 12
+    flow = gen.step(*scene.render(hidden=("target",)), 7 * STEP_NS)
+    assert not flow.roi_visible("target").any()  # hidden is hidden, fixed or not
+    if fixed:
+        np.testing.assert_array_equal(flow.roi_points("target"), flow0.roi_points("target"))
+
+
+def test_the_tool_roi_cannot_be_fixed() -> None:
+    from dataclasses import replace
+
+    from flora.flow import FlowError
+
+    spec = replace(two_object_scene().spec(), fixed=("object",))
+    with pytest.raises(FlowError, match="tool RoI 'object' moves"):
+        FlowGenerator(spec, FlowConfig(tool_roi="object"))

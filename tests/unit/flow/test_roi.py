@@ -26,6 +26,7 @@ def test_round_trip_keeps_everything(tmp_path: Path) -> None:
         depth=depth,
         labels=labels,
         snap_x="short",
+        fixed=["target"],
     )
     loaded = RoiSpec.load(spec.save(tmp_path / "s.roi.yaml"))
     assert loaded.names == ("target", "object")
@@ -35,6 +36,7 @@ def test_round_trip_keeps_everything(tmp_path: Path) -> None:
     assert np.array_equal(loaded.reference_labels, labels)
     assert loaded.frame.origin == Anchor("target", "top") and loaded.frame.x_toward == Anchor("object", "bottom")
     assert loaded.frame.snap_x == "short" and loaded.moves_with == {"object": "target"} and loaded.task == "synthetic"
+    assert loaded.fixed == ("target",)
     # The part a person edits is plain YAML at the top of the file.
     text = (tmp_path / "s.roi.yaml").read_text()
     assert text.index("rois:") < text.index("reference_image:")
@@ -53,6 +55,16 @@ def test_bad_specs_are_rejected(boxes: dict, origin: str, message: str) -> None:
     image = np.zeros((64, 64, 3), np.uint8)
     with pytest.raises(RoiSpecError, match=message):
         RoiSpec.make(image, boxes, origin=origin, x_toward="a:bottom")
+
+
+def test_fixed_rois_must_be_rois_and_flags_booleans(tmp_path: Path) -> None:
+    image = np.zeros((64, 64, 3), np.uint8)
+    with pytest.raises(RoiSpecError, match=r"fixed RoIs \['b'\] are not among"):
+        RoiSpec.make(image, {"a": [0, 0, 5, 5]}, origin="a", x_toward="a:bottom", fixed=["b"])
+    path = RoiSpec.make(image, {"a": [0, 0, 5, 5]}, origin="a", x_toward="a:bottom").save(tmp_path / "s.roi.yaml")
+    path.write_text(path.read_text().replace("box: [", "fixed: 'yes'\n  box: [", 1))
+    with pytest.raises(RoiSpecError, match="'fixed' must be true or false"):
+        RoiSpec.load(path)
 
 
 def test_bad_files_name_themselves(tmp_path: Path) -> None:
