@@ -272,6 +272,7 @@ def rollout(scene: Any, task: str, variant: str, kind: str, seed: int, horizon: 
 def roi_spec_from_scene(scene: Any, seed: int) -> Any:
     """The RoI spec of a scene from the first frame of ``seed``: boxes and labels from segmentation.
 
+    The ``target`` is the scene's static part, so the spec declares it fixed (``RoiSpec.fixed``).
     Frame: origin on the top of the static ``target``; x toward the ``object`` when it stands at
     least 5 cm from the target's centre in the table plane, else toward the gripper (a button on its
     box, seen from above, gives no direction). Where the object hangs on the target (a drawer in its
@@ -293,7 +294,7 @@ def roi_spec_from_scene(scene: Any, seed: int) -> Any:
     x_toward = "object:top" if far else "gripper:bottom"
     return RoiSpec.make(rgb, {n: boxes[n] for n in ROI_NAMES}, origin="target:top", x_toward=x_toward,
                         task=scene.task, moves_with={"object": "target"} if scene.rois.object_on_target else None,
-                        depth=clean_depth(depth, 0.05, 10.0), labels=labels,
+                        depth=clean_depth(depth, 0.05, 10.0), labels=labels, fixed=("target",),
                         notes=f"Meta-World {scene.task}/{scene.variant.name} seed {seed}; RoIs from the scene "
                               f"({scene.rois.names}); x toward {x_toward}")
 

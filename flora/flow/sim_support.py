@@ -38,6 +38,7 @@ class SimTaskRois:
     notes: str = ""
     moves_with: dict[str, str] | None = None  # RoI -> the RoI it is attached to at t=0
     snap_x: str = ""  # align x with the origin's top face: "edge", "short", "long" (flora.flow.canonical)
+    fixed: tuple[str, ...] = ()  # RoIs that never move during an episode (RoiSpec.fixed)
 
 
 # Per task: the gripper, the manipulated object and the target, as the paper names them. The
@@ -63,6 +64,7 @@ SIM_TASK_ROIS: dict[str, SimTaskRois] = {
         },
         origin="fixture:top",
         x_toward="peg:top",
+        fixed=("fixture",),
         notes="origin: centre of the fixture's top (the hole) at t=0; x: toward the standing peg",
     ),
     "bulb_unscrew": SimTaskRois(
@@ -74,6 +76,7 @@ SIM_TASK_ROIS: dict[str, SimTaskRois] = {
         origin="bulb:top",
         x_toward="gripper:bottom",
         moves_with={"socket": "bulb"},
+        fixed=("socket",),
         notes="origin: the top of the bulb (on the socket's axis) at t=0; x: toward the gripper's fingertips at t=0 "
         "(the bulb and socket are round, so the robot fixes the direction)",
     ),
@@ -212,6 +215,7 @@ def reference_spec_from_sim(
         snap_x=definition.snap_x,
         depth=clean_depth(obs["depth"], 0.05, 10.0),
         labels=labels,
+        fixed=definition.fixed,
     )
 
 
