@@ -249,10 +249,16 @@ def test_franka_ros2_profile_against_a_driver_peer(tmp_path: Path, ros_env: dict
         driver["stuck"] = True
         reply = participant.call(Trigger, "/flora/bridge/go_home", Trigger.Request(), timeout_s=30)
         assert not reply.success and "timed out after 2.0 s" in reply.message, reply.message
+        # The stuck arm ignores the targets of that attempt still queued here; followed after un-sticking,
+        # they put it near home at once, and the second attempt's first targets then moved it away again.
+        participant.spin_for(0.5)
         driver["stuck"] = False
         reply = participant.call(Trigger, "/flora/bridge/go_home", Trigger.Request(), timeout_s=30)
         assert reply.success, reply.message
-        assert np.linalg.norm(driver["position"] - HomeConfig().position) <= HomeConfig().tolerance_m
+        # The last targets may still wait in our queue (the reply can be handled first).
+        participant.spin_until(lambda: np.linalg.norm(driver["position"] - HomeConfig().position)
+                               <= HomeConfig().tolerance_m, 5,
+                               lambda: f"the driver at home (at {np.round(driver['position'], 4).tolist()})")
         assert launcher.poll() is None
     finally:
         launcher.stop()
