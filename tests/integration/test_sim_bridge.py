@@ -163,9 +163,11 @@ def test_killed_learner_makes_the_arm_hold_within_the_watchdog_time(tmp_path: Pa
         # (10 cm away) before this process looks, and there it rightly stops.
         participant.spin_until(lambda: _x(poses[-1]) - start_x > 0.01 and len(targets) > 2, 60,
                                "the arm moving under the streamer")
+        # Taken before the kill: reaping a process can take longer than the watchdog under load, and the
+        # hold it triggers may arrive before ``wait`` returns.
+        killed_at = time.monotonic()
         streamer.send_signal(signal.SIGKILL)
         streamer.wait(timeout=10)
-        killed_at = time.monotonic()
         participant.spin_for(LIMITS.watchdog_timeout_s + 0.3)  # watchdog time plus a few 20 Hz sim steps
         settled = sensors.pose_from_msg(poses[-1])[0]
         participant.spin_for(1.0)
