@@ -745,10 +745,8 @@ class FlowGenerator:
         if self.spec.fixed:
             if ep.fixed_points is None:
                 ep.fixed_points = points.copy()
-            offsets = np.concatenate([[0], np.cumsum(counts)])
-            for i, name in enumerate(self.spec.names):
-                if name in self.spec.fixed:
-                    points[offsets[i] : offsets[i + 1]] = ep.fixed_points[offsets[i] : offsets[i + 1]]
+            on_fixed = np.repeat(np.isin(self.spec.names, self.spec.fixed), counts)  # per flow point
+            points[on_fixed] = ep.fixed_points[on_fixed]
         nan = np.full(3, np.nan)
         return MotionFlow(
             names=self.spec.names,
