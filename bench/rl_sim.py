@@ -68,6 +68,7 @@ from flora.rl.transitions import Observation, Transition, TransitionAssembler
 from flora.robot.safety import BridgeLimits, SafetyFilter
 from flora.robot.sim_driver import SimArmDriver
 from flora.shaping import PBRSMS, PBRSMSConfig, shape_trajectory
+from flora.sim import episode_time_limit
 from flora.sim.record import ACTIONS_FORMAT
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -494,7 +495,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         "would re-annotate the boxes for a new camera or object; the reward artifact is reused as is")
     p.add_argument("--learn-options", default="", help="extra `flora learn` options when learning (quoted string)")
     p.add_argument("--image-size", type=int, default=224, help="camera side in pixels (the graph's 224)")
-    p.add_argument("--max-episode-steps", type=int, default=100, help="episode time limit (the learner node's 100)")
+    p.add_argument("--max-episode-steps", type=int, default=None,
+                   help="episode time limit (default: the task's, as the learner node takes it: box_open 100, "
+                        "peg_insert 150, bulb_unscrew 300)")
     p.add_argument("--out", type=Path, default=None, help="JSON (default bench/results/rl_sim_<task>_<variant>.json)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
@@ -503,7 +506,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if bad or not rewards:
         p.error(f"--rewards: unknown {bad} (known: {', '.join(REWARDS)})")
     args.rewards = rewards
-    for name in ("env_steps", "eval_episodes"):
+    if args.max_episode_steps is None:
+        args.max_episode_steps = episode_time_limit(args.task)
+    for name in ("env_steps", "eval_episodes", "max_episode_steps"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1")
     if args.eval_every < 0 or args.curve_episodes < 0:

@@ -74,7 +74,10 @@ class LearnerNodeConfig:
     variant: str = "default"
     seed: int = 0  # episode e uses seed + e
     max_env_steps: int = 12000  # stop after this many environment steps
-    max_episode_steps: int = 100  # time limit of an episode, in transitions (control steps that got a frame)
+    # Time limit of an episode, in transitions (control steps that got a frame). 0: the sim task's own
+    # (flora.sim.episode_time_limit: box_open 100, peg_insert 150, bulb_unscrew 300; 100 for another task)
+    # — a fixed 100 cut bulb_unscrew, whose scripted demos take ~150 steps, before it could succeed.
+    max_episode_steps: int = 0
     roi_names: tuple[str, ...] = ("gripper", "object", "target")
     rotation: bool = False  # act with end-effector rotation as well as translation
     translation_scale: float = TRANSLATION_SCALE  # metres per unit of action (flora.rl.actions explains the default)
@@ -110,6 +113,8 @@ class LearnerNodeConfig:
             raise ValueError(f"reset_mode must be one of {RESET_MODES}, got {self.reset_mode!r}")
         if not self.control_rate_hz > 0:
             raise ValueError(f"control_rate_hz must be positive, got {self.control_rate_hz}")
+        if self.max_episode_steps < 0:
+            raise ValueError(f"max_episode_steps must be >= 0 (0: the sim task's limit), got {self.max_episode_steps}")
         if not 0 < self.pause_after_s < self.frame_timeout_s:
             raise ValueError(f"need 0 < pause_after_s ({self.pause_after_s}) < frame_timeout_s "
                              f"({self.frame_timeout_s})")
@@ -123,6 +128,14 @@ class LearnerNodeConfig:
     @property
     def act_dim(self) -> int:
         return (6 if self.rotation else 3) + 1
+
+    def episode_limit(self) -> int:
+        """``max_episode_steps``, or the sim task's time limit when it is 0."""
+        if self.max_episode_steps:
+            return self.max_episode_steps
+        from flora.sim import episode_time_limit  # mujoco: imported only when the limit is the task's
+
+        return episode_time_limit(self.task)
 
 
 @dataclass
@@ -160,7 +173,7 @@ class LearnerNode(Node):
         obs_dim = PROPRIO_DIM + FEATURES_PER_ROI * len(self.cfg.roi_names)
         self.learner = open_run(self.cfg.run_dir, obs_dim, self.cfg.act_dim, self.cfg.rl, self.cfg.resume,
                                 demo_buffer=self.load_demos())
-        self.assembler = TransitionAssembler(self.cfg.roi_names, self.cfg.max_episode_steps,
+        self.assembler = TransitionAssembler(self.cfg.roi_names, self.cfg.episode_limit(),
                                              proprio_slop_ns=round(self.cfg.proprio_slop_s * 1e9))
         self.run_dir = Path(self.cfg.run_dir)
         self.realtime = self.cfg.clock_mode == "realtime"

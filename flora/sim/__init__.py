@@ -36,6 +36,12 @@ def get_task(name: str) -> type[Task]:
         raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(TASKS)}") from None
 
 
+def episode_time_limit(task: str, default: int = 100) -> int:
+    """The sim task's time limit in control steps (box_open 100, peg_insert 150, bulb_unscrew 300);
+    ``default`` for a name that is not a sim task (a real robot's task is whatever its config says)."""
+    return TASKS[task].max_episode_steps if task in TASKS else default
+
+
 def make_env(
     task: str, variant: str = "default", image_size: int | tuple[int, int] = 224, config: SimConfig | None = None
 ) -> FrankaTaskEnv:
