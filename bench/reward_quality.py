@@ -17,10 +17,13 @@ Metrics (:mod:`flora.eval.metrics`):
   return. Primary (the paper's definition: the model's return against the dense ground-truth
   return): score = the trajectory's **potential summed over a fixed horizon**, reference = the
   sim's **ground-truth progress summed over the same horizon** — the horizon is the longest episode
-  of the set, and an episode that ended on success is held in its absorbing success state to the
-  horizon (as Meta-World's episodes run on after success), so a trajectory that succeeds sooner
-  earns more. Also reported: final potential vs final progress (the first cut of this bench), max
-  potential vs max progress, and the undiscounted shaped return vs max progress;
+  of the set, and an episode that ended on success is held in its final state to the horizon (as
+  Meta-World's episodes run on after success), so a trajectory that succeeds sooner earns more. The
+  held frames score what the potential node reports on that state held on (since session 13; before,
+  the last value reported, in which the node's 3-frame causal median still hid a stage entered on the
+  success frame: box_open's "opened" in 8 of 10 position2 successes). Also reported: final
+  potential vs final progress (the first cut of this bench), max potential vs max progress, and the
+  undiscounted shaped return vs max progress;
 * **reward difference**: scores min-max normalised over the 30, mean over successful episodes
   minus mean over failed ones (success = the sim's success flag at any step), same score choice.
 
@@ -126,6 +129,21 @@ def _flows(bag: Path, task: str, variant: str, seed: int, spec: TaskSpec, specs:
 
 
 # --- scoring ---------------------------------------------------------------------------------------
+def _held_potential(artifact: Any, flows: list) -> float:
+    """The potential the node reports on an ended episode's final frame held on (as the horizon sums hold
+    it): the episode's frames through :class:`flora.reward.EpisodePotential`, then the final one again,
+    as many times as the median spans. Not the last reported value: the causal median lags a step by a
+    frame, so a stage entered on the frame that ends the episode (the success) never shows in that value,
+    while a held state shows it from the next frame on."""
+    from flora.reward import POTENTIAL_MEDIAN_FRAMES, EpisodePotential
+
+    node = EpisodePotential(artifact)
+    value = node.start(flows[0])
+    for flow in [*flows[1:], *[flows[-1]] * POTENTIAL_MEDIAN_FRAMES]:
+        value = node(flow)
+    return float(value.potential)
+
+
 def _score(artifact: Any, demo: Demo) -> dict[str, Any]:
     from flora.reward import score_episode
 
@@ -136,6 +154,7 @@ def _score(artifact: Any, demo: Demo) -> dict[str, Any]:
     return {
         "bag": demo.name, "steps": n, "success": bool(demo.successes[:n].any()),
         "final_potential": float(pot[-1]), "max_potential": float(pot.max()),
+        "held_potential": _held_potential(artifact, list(demo.flows)[:n]),
         "return": float(sum(r.reward for r in rows)), "final_progress": float(prog[-1]),
         "max_progress": float(prog.max()), "process_alignment": float(process_alignment(pot)),
         "invalid_steps": int(sum(not r.valid for r in rows)),
@@ -144,11 +163,14 @@ def _score(artifact: Any, demo: Demo) -> dict[str, Any]:
 
 
 def _horizon_sums(rows: list[dict[str, Any]]) -> None:
-    """Adds ``horizon_potential`` / ``horizon_progress``: sums over the set's longest episode, the last value held."""
+    """Adds ``horizon_potential`` / ``horizon_progress``: sums over the set's longest episode, an episode
+    that ended sooner held in its final state (the potential the node reports there, ``held_potential``;
+    the progress its last)."""
     horizon = max(r["steps"] for r in rows)
     for r in rows:
-        for key, series in (("horizon_potential", r["potentials"]), ("horizon_progress", r["progress"])):
-            r[key] = float(np.sum(series) + (horizon - len(series)) * series[-1])
+        held = horizon - r["steps"]
+        r["horizon_potential"] = float(np.sum(r["potentials"]) + held * r.get("held_potential", r["potentials"][-1]))
+        r["horizon_progress"] = float(np.sum(r["progress"]) + held * r["progress"][-1])
 
 
 def _metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
