@@ -319,14 +319,8 @@ class SymbolicProposer:
                         bounds = _range_bounds(pooled, thr, 0.1)
                         assert c.feature is not None
                         if c.relative or c.feature.relative:
-                            # A change since the first frame must exceed tracking noise, or the gate
-                            # opens on jitter alone (it would pass the demos and fail elsewhere).
-                            floor = 2.0 * _NOISE[c.feature.spec.unit]
-                            if c.op == ">":
-                                bounds = replace(bounds, low=max(bounds.low, floor))
-                            else:
-                                bounds = replace(bounds, high=min(bounds.high, -floor))
-                            bounds = bounds.clamp()
+                            bounds = self._clear_of_jitter(c, bounds, thr,
+                                                           at_start=genome.composition == "latest" or k == 1)
                         elif genome.composition == "latest" or k == 1:
                             bounds = self._closed_at_start(c, bounds)
                         out[gate_param(k, j)] = bounds
@@ -342,6 +336,28 @@ class SymbolicProposer:
                 if part.anchor == "fixed":
                     out[start_param(k, j)] = _range_bounds(pooled, start, 0.0)
         return out
+
+    @staticmethod
+    def _clear_of_jitter(cond: Condition, bounds: ParameterBounds, threshold: float,
+                         at_start: bool) -> ParameterBounds:
+        """``bounds`` of a gate on a change since the first frame, kept at least twice the tracking
+        noise away from no change, or the gate opens on jitter alone (it would pass the demos and
+        fail elsewhere).
+
+        A gate read at t = 0 (every gate of a "latest" program, a cascade's first), where the change
+        is 0, must ask for more than noise in its own direction. A cascade's later gate is read only
+        once the earlier stages hold, and may ask for less change than the motion it follows; only
+        the band around 0 is kept out, on the side where the data put the threshold. Measured on
+        peg_insert (session 13, before this rule): the last gate, ``Δvertical_offset(peg, fixture) <
+        θ``, separates the inserted peg (+2.7 cm over its start: in the hole, after the carry's +8 cm)
+        at θ ≈ +3 cm, but was held below −1 cm, so no episode ever reached the last stage.
+        """
+        assert cond.feature is not None
+        floor = 2.0 * _NOISE[cond.feature.spec.unit]
+        above = cond.op == ">" if at_start else threshold >= 0.0
+        if above:
+            return replace(bounds, low=max(bounds.low, floor)).clamp()
+        return replace(bounds, high=min(bounds.high, -floor)).clamp()
 
     def _closed_at_start(self, cond: Condition, bounds: ParameterBounds) -> ParameterBounds:
         """``bounds`` of an absolute threshold moved so the gate is shut at every demo's first frame

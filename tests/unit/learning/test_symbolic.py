@@ -189,3 +189,37 @@ def test_an_absolute_gate_evaluated_at_the_first_frame_is_shut_there_by_twice_th
     cond = Condition(f, "<", False)
     genome = replace(base, composition="cascade").with_block(2, replace(base.blocks[2], gate=Gate((cond,))))
     assert proposer._bounds(genome)["gate2"].high >= np.concatenate(proposer.table.column(f)).max()
+
+
+def test_a_gate_on_a_change_keeps_clear_of_jitter_on_the_side_it_is_read() -> None:
+    proposer, _ = _proposer()
+    (program,), _ = proposer.propose(_context(proposer.spec), 1, np.random.default_rng(4))
+    base = proposer.genome_of(program)
+    floor = 2 * 0.005
+    features = [f for f in proposer.table.features if not f.relative and f.spec.unit == "m"]
+    sides = set()
+    for f in features:
+        for op in ("<", ">"):
+            cond = Condition(f, op, True)
+            _, thr, _ = proposer._condition_stats(2, cond)
+            for composition in ("latest", "cascade"):
+                genome = replace(base, composition=composition)
+                genome = genome.with_block(1, replace(genome.blocks[1], gate=Gate((cond,))))
+                genome = genome.with_block(2, replace(genome.blocks[2], gate=Gate((cond,))))
+                bounds = proposer._bounds(genome)
+                for k in (1, 2):
+                    b = bounds[f"gate{k}"]
+                    assert b.low <= b.default <= b.high
+                    if composition == "cascade" and k == 2:
+                        # Read only once stage 1 holds: the side of no change the data chose.
+                        above = thr >= 0
+                        sides.add((op, above))
+                    else:  # read at t = 0, where the change is 0: its own direction
+                        above = op == ">"
+                    # (where the data never pass the floor, the box ends at it)
+                    if above:
+                        assert b.low >= floor - 1e-9 or np.isclose(b.high, floor), (f, op, k, b)
+                    else:
+                        assert b.high <= -floor + 1e-9 or np.isclose(b.low, -floor), (f, op, k, b)
+    # Either side is reachable for either op (the peg lowered into its hole: "< +3 cm").
+    assert ("<", True) in sides and (">", True) in sides and ("<", False) in sides
