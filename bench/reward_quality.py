@@ -169,7 +169,7 @@ def _horizon_sums(rows: list[dict[str, Any]]) -> None:
     horizon = max(r["steps"] for r in rows)
     for r in rows:
         held = horizon - r["steps"]
-        r["horizon_potential"] = float(np.sum(r["potentials"]) + held * r.get("held_potential", r["potentials"][-1]))
+        r["horizon_potential"] = float(np.sum(r["potentials"]) + held * r["held_potential"])
         r["horizon_progress"] = float(np.sum(r["progress"]) + held * r["progress"][-1])
 
 

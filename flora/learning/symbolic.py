@@ -313,15 +313,15 @@ class SymbolicProposer:
         out: dict[str, ParameterBounds] = {}
         for k, b in enumerate(genome.blocks):
             if b.gate is not None:
+                read_at_start = genome.composition == "latest" or k == 1  # a gate evaluated at t = 0
                 for j, c in enumerate(b.gate.conditions):
                     _, thr, pooled = self._condition_stats(k, c, genome)
                     if c.kind == "threshold":
                         bounds = _range_bounds(pooled, thr, 0.1)
                         assert c.feature is not None
                         if c.relative or c.feature.relative:
-                            bounds = self._clear_of_jitter(c, bounds, thr,
-                                                           at_start=genome.composition == "latest" or k == 1)
-                        elif genome.composition == "latest" or k == 1:
+                            bounds = self._clear_of_jitter(c, bounds, thr, at_start=read_at_start)
+                        elif read_at_start:
                             bounds = self._closed_at_start(c, bounds)
                         out[gate_param(k, j)] = bounds
                     else:  # a progress in [0, 1]; the ends are excluded for the same reason
