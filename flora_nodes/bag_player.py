@@ -14,8 +14,11 @@ everything.
 Before playing, the player creates one publisher per topic, waits until each topic in
 ``wait_for`` has a subscriber (at most ``wait_timeout_s``; then it fails naming the topics nobody
 listens to), and waits ``start_delay_s`` more: discovery completes on the publisher's side first,
-and a (volatile) subscriber that has not matched the publisher yet loses the first messages —
-without the delay, a bag's START event, its very first message, went missing. A truncated bag (a
+and a (volatile) subscriber that has not matched the publisher yet loses the first messages.
+EpisodeEvent topics are played with the events' own QoS (transient-local,
+:func:`flora_nodes.node_support.episode_event_qos`), so a bag's START, its very first message,
+reaches the roi and tracker nodes even when they match late; the player waits for each event to
+be acknowledged before going on, so none is pushed out of the short event history. A truncated bag (a
 recording cut short by a crash) is played up to its last complete chunk, with a warning naming
 the file. Remapping: ``remaps`` entries ``"/from:=/to"`` rename recorded topics (``wait_for``
 names the published names); ROS' own ``-r`` rules apply on top. With ``main: true`` in a graph
@@ -34,9 +37,10 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from flora.bags import BagError, BagReader
 from flora_msgs_py import convert
-from flora_nodes.node_support import declare_dataclass_parameters
+from flora_nodes.node_support import declare_dataclass_parameters, episode_event_qos
 
 NS_PER_S = 1_000_000_000
+EPISODE_EVENT_TYPE = "flora_msgs/msg/EpisodeEvent"
 
 
 @dataclass(frozen=True)
@@ -96,7 +100,10 @@ class BagPlayerNode(Node):
         qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL)
         # Publishers first, all of them: a publisher created at its first message would lose that
         # message to discovery.
-        self.pubs = {t: self.create_publisher(message_class(t, ty), remaps.get(t, t), qos) for t, ty in played.items()}
+        self.events = {t for t, ty in played.items() if ty == EPISODE_EVENT_TYPE}
+        self.pubs = {t: self.create_publisher(message_class(t, ty), remaps.get(t, t),
+                                              episode_event_qos() if t in self.events else qos)
+                     for t, ty in played.items()}
         self.counts = dict.fromkeys(played, 0)
         self.get_logger().info(f"{self.cfg.bag}: {len(played)} topics at rate {self.cfg.rate:g} "
                                + ", ".join(f"{t}→{remaps[t]}" if t in remaps else t for t in played))
@@ -135,6 +142,8 @@ class BagPlayerNode(Node):
                 if delay > 0:
                     time.sleep(delay)
             self.pubs[m.topic].publish(m.data)
+            if m.topic in self.events and not self.pubs[m.topic].wait_for_all_acked(ack):
+                self.get_logger().warning(f"{m.topic}: an event not acknowledged within {cfg.ack_timeout_s:g} s")
             self.counts[m.topic] += 1
             total += 1
             if time.monotonic() >= next_report:

@@ -216,7 +216,7 @@ class FrankaBridgeNode(Node):
         with self.lock:
             if self.measured is None or self.estop.latched or self.homing is not None:
                 return
-            command = self.filter.check_watchdog(self.measured, now=time.monotonic())
+            command = self.filter.check_watchdog(self.measured, now=time.monotonic(), anchor=self.realtime)
             if command is None:
                 return
             self.last_hold_reason = command.reason
@@ -291,7 +291,11 @@ class FrankaBridgeNode(Node):
                 if measured is None:
                     return False, "the driver's pose became invalid while going home"
                 if homing.reached(measured):
-                    self.filter.hold(measured, "at home")  # stay here until the learner acts again
+                    # Stay at the pose judged at home until the learner acts again. Sent, because the
+                    # targets still in flight were computed from older poses and can lie farther away.
+                    command = self.filter.hold(measured, "at home")
+                    if self.realtime:
+                        self.send(command, self.measured_stamp_ns)
                     return True, f"at home ({homing.describe(measured)})"
                 if homing.timed_out():
                     command = self.filter.hold(measured, "go_home timed out")

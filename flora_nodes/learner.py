@@ -56,7 +56,7 @@ from flora.rl.observation import FEATURES_PER_ROI
 from flora.rl.transitions import Transition, TransitionAssembler
 from flora.robot.topics import DriverTopics, FloraTopics
 from flora_msgs_py import convert, sensors
-from flora_nodes.node_support import declare_dataclass_parameters, run_node
+from flora_nodes.node_support import declare_dataclass_parameters, episode_event_qos, run_node
 
 PROPRIO_DIM = 8  # end-effector position (3), orientation quaternion x y z w (4), gripper width (1)
 LOCKSTEP_TICK_S = 0.005  # lockstep polls fast: the sim waits for every action
@@ -210,7 +210,7 @@ class LearnerNode(Node):
 
         qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         self.pub_action = self.create_publisher(Action, self.cfg.flora.action, qos)
-        self.pub_event = self.create_publisher(EpisodeEvent, self.cfg.flora.episode_event, qos)
+        self.pub_event = self.create_publisher(EpisodeEvent, self.cfg.flora.episode_event, episode_event_qos())
         if self.hardware:
             self.reset_client = self.create_client(Trigger, self.cfg.flora.go_home)
             self.create_subscription(Bool, self.cfg.ready_topic, self.on_ready, qos)

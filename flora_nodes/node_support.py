@@ -18,8 +18,25 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 T = TypeVar("T")
+
+EPISODE_EVENTS_KEPT = 2  # an episode's START and the END before or after it
+
+
+def episode_event_qos() -> QoSProfile:
+    """EpisodeEvent QoS of every publisher and of the nodes that must hear each START (roi, tracker, success).
+
+    Reliable and transient-local, the last two events kept: a subscriber that matches a publisher
+    after an event was sent (discovery completes on the publisher's side first; seen under load)
+    still gets it, and one that joins mid-episode gets that episode's START. A publisher of your own
+    must be transient-local too (``ros2 topic pub --qos-durability transient_local …``): DDS does not
+    connect a volatile publisher to a transient-local subscription. Volatile subscribers (recorder,
+    ``ros2 topic echo``) connect to these publishers as before.
+    """
+    return QoSProfile(depth=EPISODE_EVENTS_KEPT, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _ros_default(value: Any) -> Any:

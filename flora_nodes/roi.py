@@ -29,7 +29,7 @@ from rclpy.serialization import deserialize_message
 from flora.flow.generator import FlowConfig
 from flora.robot.topics import FloraTopics
 from flora_msgs_py import convert, sensors
-from flora_nodes.node_support import declare_dataclass_parameters, run_node
+from flora_nodes.node_support import declare_dataclass_parameters, episode_event_qos, run_node
 from flora_nodes.recorder import cdr_header_stamp
 
 REPLAY_FRAMES = 30  # recent frames kept for a START that arrives after them
@@ -99,7 +99,7 @@ class RoiNode(Node):
         # Raw: only an episode's first frame is deserialised; every other frame costs a look at its stamp.
         self.rgbd_type = RgbdFrame
         self.create_subscription(RgbdFrame, self.cfg.flora.rgbd, self.on_frame, qos, raw=True)
-        self.create_subscription(EpisodeEvent, self.cfg.flora.episode_event, self.on_event, qos)
+        self.create_subscription(EpisodeEvent, self.cfg.flora.episode_event, self.on_event, episode_event_qos())
         self.get_logger().info(f"RoI spec {self.cfg.roi_spec} ({', '.join(spec.names)}), {self.cfg.relocator} "
                                f"relocation on each START; {self.cfg.flora.rgbd} → {self.cfg.flora.rois}")
 

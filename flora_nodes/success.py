@@ -22,7 +22,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from flora.robot.success import SuccessConfig, SuccessJudge, parse_operator_key
 from flora.robot.topics import FloraTopics
 from flora_msgs_py import convert
-from flora_nodes.node_support import declare_dataclass_parameters, run_node
+from flora_nodes.node_support import declare_dataclass_parameters, episode_event_qos, run_node
 
 
 class SuccessNode(Node):
@@ -55,7 +55,8 @@ class SuccessNode(Node):
             self.last_image_stamp: int | None = None
             self.create_subscription(Image, judge_cfg.camera_topic, self.on_image,
                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
-            self.create_subscription(EpisodeEvent, flora.episode_event, self.on_episode_event, qos)
+            self.create_subscription(EpisodeEvent, flora.episode_event, self.on_episode_event,
+                                     episode_event_qos())
         source = judge_cfg.source
         if source == "operator_topic":
             self.create_subscription(Bool, flora.operator_success, lambda m: self.on_operator(bool(m.data)), qos)

@@ -37,7 +37,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from flora.flow.generator import FlowConfig
 from flora.robot.topics import FloraTopics
 from flora_msgs_py import convert, sensors
-from flora_nodes.node_support import declare_dataclass_parameters, run_node
+from flora_nodes.node_support import declare_dataclass_parameters, episode_event_qos, run_node
 from flora_nodes.roi import make_relocator, roi_qos
 
 REPLAY_FRAMES = 30  # recent frames kept for a START that arrives after them
@@ -108,7 +108,7 @@ class TrackerNode(Node):
             self.create_subscription(RoiArray, self.cfg.flora.rois, self.on_rois, roi_qos(8))
         self.create_subscription(RgbdFrame, self.cfg.flora.rgbd, self.on_frame,
                                  QoSProfile(depth=self.cfg.queue_depth, reliability=ReliabilityPolicy.RELIABLE))
-        self.create_subscription(EpisodeEvent, self.cfg.flora.episode_event, self.on_event, qos)
+        self.create_subscription(EpisodeEvent, self.cfg.flora.episode_event, self.on_event, episode_event_qos())
         source = f"{self.cfg.relocator} relocation" if self.cfg.roi_source == "self" else \
             f"RoIs from {self.cfg.flora.rois}"
         self.get_logger().info(f"RoI spec {self.cfg.roi_spec} ({', '.join(spec.names)}), {source}; "

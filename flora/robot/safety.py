@@ -122,6 +122,7 @@ class SafetyFilter:
     _last_action_time: float | None = None
     _last_command_time: float | None = None
     _holding: Pose | None = None
+    _silence_reported: bool = False  # the watchdog reported a silence without anchoring a hold
     _gripper: float = 0.0
 
     def validate(self, delta: object, gripper: object) -> tuple[np.ndarray, float]:
@@ -158,6 +159,7 @@ class SafetyFilter:
         previous = self._last_command_time
         self._last_command_time = now
         self._holding = None
+        self._silence_reported = False
         clipped: list[str] = []
 
         step = np.clip(d[:3], -self.limits.max_step_translation, self.limits.max_step_translation)
@@ -193,14 +195,23 @@ class SafetyFilter:
         self._gripper = gripper_cmd
         return Command(Pose.of(position, orientation), gripper_cmd, hold=False, clipped=tuple(clipped))
 
-    def check_watchdog(self, measured: Pose, now: float) -> Command | None:
-        """A hold command the first time actions have been missing for longer than the timeout."""
-        if self._holding is not None:
+    def check_watchdog(self, measured: Pose, now: float, anchor: bool = True) -> Command | None:
+        """A hold command the first time actions have been missing for longer than the timeout.
+
+        ``anchor=False`` is for a caller that only reports the silence and sends nothing (lockstep: the
+        sim does not move without commands): the pose is not kept as the hold, so a later hold (a bad
+        action) holds where the arm is then, not where a possibly older measurement had it.
+        """
+        if self._holding is not None or self._silence_reported:
             return None
         if self._last_action_time is not None and now - self._last_action_time <= self.limits.watchdog_timeout_s:
             return None
         silent = "never received" if self._last_action_time is None else f"{now - self._last_action_time:.3f} s"
-        return self._hold(measured, f"watchdog: no valid action for {silent}")
+        reason = f"watchdog: no valid action for {silent}"
+        if not anchor:
+            self._silence_reported = True
+            return Command(measured, self._gripper, hold=True, reason=reason)
+        return self._hold(measured, reason)
 
     def hold(self, measured: Pose, reason: str) -> Command:
         """Hold where the arm is now (e-stop, homing aborted): the same hold a bad action gets."""
@@ -214,4 +225,4 @@ class SafetyFilter:
 
     @property
     def holding(self) -> bool:
-        return self._holding is not None
+        return self._holding is not None or self._silence_reported

@@ -39,8 +39,16 @@ class TestParticipant:
         self.node.create_subscription(msg_type, topic, messages.append, RELIABLE)
         return messages
 
-    def publisher(self, msg_type: type, topic: str):
-        return self.node.create_publisher(msg_type, topic, RELIABLE)
+    def publisher(self, msg_type: type, topic: str, qos: QoSProfile = RELIABLE):
+        return self.node.create_publisher(msg_type, topic, qos)
+
+    def event_publisher(self):
+        """EpisodeEvent out with the QoS the nodes' event subscriptions ask for (transient-local)."""
+        from flora_msgs.msg import EpisodeEvent
+
+        from flora_nodes.node_support import episode_event_qos
+
+        return self.publisher(EpisodeEvent, "/flora/episode_event", episode_event_qos())
 
     def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str | Callable[[], str]) -> None:
         """Spin until ``condition``; ``what`` names it in the error (a callable: read when it fails, with counts)."""

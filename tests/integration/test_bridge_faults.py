@@ -118,7 +118,10 @@ def test_estop_holds_until_cleared_while_released(tmp_path: Path, ros_env: dict,
         held = arm.target_positions(latched_at)
         assert len(held) == 0 or np.allclose(held, held[0], atol=1e-9), "the target changed while e-stopped"
         assert np.linalg.norm(arm.position() - settled) < 0.003, "the arm moved while e-stopped"
-        assert arm.state()["state"] == "estop" and arm.state()["actions_blocked"] > 20
+        # The status comes on a change and periodically, and a loaded machine streams slower: wait for the count.
+        participant.spin_until(lambda: arm.state()["actions_blocked"] > 20, 10,
+                               lambda: f"more than 20 actions blocked (status: {arm.state()})")
+        assert arm.state()["state"] == "estop"
 
         cleared = participant.call(Trigger, "/flora/estop/clear", Trigger.Request())
         assert cleared.success, cleared.message
@@ -202,15 +205,19 @@ def test_franka_ros2_profile_against_a_driver_peer(tmp_path: Path, ros_env: dict
         joints_pub.publish(convert.to_ros("sensor_msgs/msg/JointState", sensors.joint_state_fields(
             [f"fr3_joint{i}" for i in range(1, 8)], [0.0] * 7, stamp)))
 
+    visited = [driver["position"].copy()]  # every position the driver peer has been at
+
     def follow(msg) -> None:  # an ideal impedance controller: the arm reaches each equilibrium pose
         if not driver.get("stuck"):
             driver["position"], driver["quaternion"] = sensors.pose_from_msg(msg)
+            visited.append(driver["position"].copy())
 
     node.create_timer(0.02, broadcast)
     node.create_subscription(PoseStamped, EQUILIBRIUM, follow, 10)
+    # A watchdog hold between our paced actions would command a measured pose that lags the peer.
     bridge = {"name": "franka_bridge", "module": "flora_nodes.franka_bridge",
               "parameters": {"profile": "franka_ros2", "gripper": "none", "clock_mode": "realtime",
-                             "home.timeout_s": 2.0}}
+                             "home.timeout_s": 2.0, "limits.watchdog_timeout_s": 5.0}}
     launcher = participant.watch(launch([bridge], tmp_path / "logs", ros_env))
     try:
         arm = Arm(participant)
@@ -218,25 +225,28 @@ def test_franka_ros2_profile_against_a_driver_peer(tmp_path: Path, ros_env: dict
                                >= 1 and joints_pub.get_subscription_count() >= 1 and bool(arm.status), 60,
                                "the bridge to subscribe the driver topics")
         participant.spin_for(0.3)
+
+        def action_targets() -> list:  # a target answering an action carries the action's stamp (0 here)
+            return [t for t in arm.targets if convert.stamp_ns_of(t) == 0]
+
         start = driver["position"].copy()
         for step in range(1, 6):
+            answered = len(action_targets())
             arm.actions.publish(convert.to_ros("flora_msgs/msg/Action", convert.action_fields(
                 [0.01, 0.0, 0.0], 1.0, 0, 1, step)))
-            # Pace on the peer: the next action goes out once the driver followed this one and its new pose
-            # (broadcast every 20 ms while we spin) had time to reach the bridge, which steps from it.
-            participant.spin_until(lambda s=step: driver["position"][0] >= start[0] + 0.01 * s - 1e-6, 10,
+            participant.spin_until(lambda n=answered: len(action_targets()) > n, 10, f"a target for action {step}")
+            target = sensors.pose_from_msg(action_targets()[-1])[0]
+            participant.spin_until(lambda t=target: np.allclose(driver["position"], t), 10,
                                    f"the driver to follow action {step}")
-            participant.spin_for(0.15)
-        # Five poses ahead of the start (a hold pose sent before the first action does not count), and the
-        # driver peer has followed the last of them (its subscription may lag the recorder's).
-        def ahead() -> list:
-            return [t for t in arm.targets if sensors.pose_from_msg(t)[0][0] > start[0] + 1e-6]
-
-        participant.spin_until(lambda: len(ahead()) >= 5, 10, "five equilibrium poses")
-        last = sensors.pose_from_msg(ahead()[-1])[0]
-        participant.spin_until(lambda: np.allclose(driver["position"], last), 10, "the driver at the last pose")
+            participant.spin_for(0.15)  # its new pose reaches the bridge (usually; it may step from an older one)
+        # Each target is 1 cm ahead of a pose the driver reported: the bridge steps from its feedback.
+        targets = [sensors.pose_from_msg(t)[0] for t in action_targets()]
+        assert len(targets) == 5
+        step_x = np.array([0.01, 0.0, 0.0])
+        for target in targets:
+            assert any(np.allclose(target, p + step_x, atol=1e-9) for p in visited), (target, visited)
         moved = driver["position"] - start
-        assert 0.035 < moved[0] < 0.0551 and abs(moved[1]) < 1e-6 and abs(moved[2]) < 1e-6, moved
+        assert 0.01 - 1e-9 < moved[0] < 0.0501 and abs(moved[1]) < 1e-9 and abs(moved[2]) < 1e-9, moved
         assert all(m.header.frame_id == "base" for m in arm.targets)
         assert node.count_publishers("/flora/gripper/joint_command") == 0  # gripper: none sends nothing
         participant.spin_until(lambda: arm.state().get("joint_states_age_s") is not None, 10, "a status")
@@ -249,16 +259,20 @@ def test_franka_ros2_profile_against_a_driver_peer(tmp_path: Path, ros_env: dict
         driver["stuck"] = True
         reply = participant.call(Trigger, "/flora/bridge/go_home", Trigger.Request(), timeout_s=30)
         assert not reply.success and "timed out after 2.0 s" in reply.message, reply.message
-        # The stuck arm ignores the targets of that attempt still queued here; followed after un-sticking,
-        # they put it near home at once, and the second attempt's first targets then moved it away again.
+        # The stuck arm ignores that attempt's targets; any still queued here are followed after un-sticking,
+        # before the second attempt's (one publisher: delivered in order).
         participant.spin_for(0.5)
         driver["stuck"] = False
         reply = participant.call(Trigger, "/flora/bridge/go_home", Trigger.Request(), timeout_s=30)
         assert reply.success, reply.message
-        # The last targets may still wait in our queue (the reply can be handled first).
-        participant.spin_until(lambda: np.linalg.norm(driver["position"] - HomeConfig().position)
-                               <= HomeConfig().tolerance_m, 5,
-                               lambda: f"the driver at home (at {np.round(driver['position'], 4).tolist()})")
+        # The bridge's last target holds the pose it judged at home; the driver may still have it queued.
+        def last_targets() -> list:
+            return [np.round(sensors.pose_from_msg(t)[0], 4).tolist() for t in arm.targets[-3:]]
+
+        participant.spin_until(lambda: np.allclose(driver["position"], sensors.pose_from_msg(arm.targets[-1])[0]), 5,
+                               lambda: f"the driver at the last target (at {np.round(driver['position'], 4).tolist()}"
+                                       f", last targets {last_targets()})")
+        assert np.linalg.norm(driver["position"] - HomeConfig().position) <= HomeConfig().tolerance_m
         assert launcher.poll() is None
     finally:
         launcher.stop()

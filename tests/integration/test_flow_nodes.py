@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 
 
 def test_one_flow_per_frame_with_the_camera_stamps(tmp_path: Path, ros_env: dict, participant) -> None:
-    from flora_msgs.msg import EpisodeEvent, FlowState, RgbdFrame, RoiArray
+    from flora_msgs.msg import FlowState, RgbdFrame, RoiArray
     from flora_msgs.srv import ResetEpisode
     from geometry_msgs.msg import PoseStamped
     from sensor_msgs.msg import Image, JointState
@@ -32,7 +32,7 @@ def test_one_flow_per_frame_with_the_camera_stamps(tmp_path: Path, ros_env: dict
     flows = participant.record(FlowState, "/flora/flow")
     rois = participant.record(RoiArray, "/flora/rois")
     poses = participant.record(PoseStamped, "/franka_robot_state_broadcaster/current_pose")
-    events = participant.publisher(EpisodeEvent, "/flora/episode_event")
+    events = participant.event_publisher()
     target = participant.publisher(PoseStamped, "/cartesian_impedance_controller/equilibrium_pose")
     gripper = participant.publisher(JointState, "/flora/gripper/joint_command")
     try:

@@ -16,7 +16,6 @@ pytestmark = pytest.mark.slow
 
 
 def test_recorder_splits_episodes_and_keeps_sim_frames(tmp_path: Path, ros_env: dict, participant) -> None:
-    from flora_msgs.msg import EpisodeEvent
     from flora_msgs.srv import ResetEpisode
     from geometry_msgs.msg import PoseStamped
     from sensor_msgs.msg import JointState
@@ -27,7 +26,7 @@ def test_recorder_splits_episodes_and_keeps_sim_frames(tmp_path: Path, ros_env: 
         {"name": "recorder", "module": "flora_nodes.recorder",
          "parameters": {"out_dir": str(bags), "discovery_period_s": 0.1}},
     ], tmp_path / "logs", ros_env))
-    events = participant.publisher(EpisodeEvent, "/flora/episode_event")
+    events = participant.event_publisher()
     target = participant.publisher(PoseStamped, "/cartesian_impedance_controller/equilibrium_pose")
     gripper = participant.publisher(JointState, "/flora/gripper/joint_command")
     poses = participant.record(PoseStamped, "/franka_robot_state_broadcaster/current_pose")

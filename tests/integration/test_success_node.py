@@ -136,7 +136,7 @@ def test_potential_dwell_declares_success_after_the_final_milestone_holds(tmp_pa
 def test_camera_clock_answers_each_image_for_demonstrations(tmp_path: Path, ros_env: dict, participant) -> None:
     """Recording demos: no reward yet, so the node answers colour images; episodes follow EpisodeEvent START."""
     import numpy as np
-    from flora_msgs.msg import EpisodeEvent, SuccessSignal
+    from flora_msgs.msg import SuccessSignal
     from sensor_msgs.msg import Image
     from std_msgs.msg import Bool
 
@@ -148,7 +148,7 @@ def test_camera_clock_answers_each_image_for_demonstrations(tmp_path: Path, ros_
     try:
         signals = participant.record(SuccessSignal, "/flora/success")
         images = participant.publisher(Image, "/camera/camera/color/image_raw")
-        events = participant.publisher(EpisodeEvent, "/flora/episode_event")
+        events = participant.event_publisher()
         operator = participant.publisher(Bool, "/flora/operator/success")
         participant.spin_until(lambda: images.get_subscription_count() >= 1 and events.get_subscription_count() >= 1
                                and operator.get_subscription_count() >= 1, 60, "the success node")
@@ -184,5 +184,37 @@ def test_camera_clock_answers_each_image_for_demonstrations(tmp_path: Path, ros_
         assert [(s.episode, s.step, s.success) for s in signals] == [
             (1, 0, False), (1, 1, False), (1, 2, False), (1, 3, False), (1, 4, True), (1, 5, True),
             (2, 0, False), (2, 1, False), (2, 2, False)]
+    finally:
+        launcher.stop()
+
+
+def test_a_start_sent_before_the_node_started_still_reaches_it(tmp_path: Path, ros_env: dict, participant) -> None:
+    """EpisodeEvent is transient-local: a node that matches the publisher late still hears the START."""
+    import numpy as np
+    from flora_msgs.msg import SuccessSignal
+    from sensor_msgs.msg import Image
+
+    from flora_msgs_py import sensors
+
+    events = participant.event_publisher()
+    start = 7 * NS_PER_S
+    events.publish(convert.to_ros("flora_msgs/msg/EpisodeEvent", convert.episode_event_fields(
+        convert.EPISODE_START, 4, start)))
+    launcher = participant.watch(launch([{"name": "success", "module": "flora_nodes.success",
+                                          "parameters": {"source": "operator_topic", "clock": "camera"}}],
+                                        tmp_path / "logs", ros_env))
+    try:
+        signals = participant.record(SuccessSignal, "/flora/success")
+        images = participant.publisher(Image, "/camera/camera/color/image_raw")
+        participant.spin_until(lambda: images.get_subscription_count() >= 1 and events.get_subscription_count() >= 1,
+                               60, "the success node")
+        msg = convert.to_ros("sensor_msgs/msg/Image", sensors.rgb_image_fields(np.zeros((8, 8, 3), np.uint8),
+                                                                               start + STEP_NS, "camera"))
+        for _ in range(40):  # best-effort images: send again until answered
+            images.publish(msg)
+            participant.spin_for(0.5)
+            if signals:
+                break
+        assert [(s.episode, s.step) for s in signals[:1]] == [(4, 0)]
     finally:
         launcher.stop()

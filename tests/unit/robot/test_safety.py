@@ -87,6 +87,21 @@ def test_watchdog_holds_once_after_the_timeout_then_resumes() -> None:
     assert resumed is not None and not resumed.hold and not f.holding
 
 
+def test_a_reported_silence_does_not_anchor_a_later_hold() -> None:
+    """Lockstep: the watchdog only reports; a bad action afterwards holds where the arm is by then."""
+    f = SafetyFilter(LIMITS)
+    stale = Pose.of([0.5, 0.0, 0.2])
+    assert f.act([0.01, 0, 0], 0.0, stale, now=10.0) is not None
+    report = f.check_watchdog(stale, now=11.0, anchor=False)
+    assert report is not None and report.hold and "watchdog" in report.reason and f.holding
+    assert f.check_watchdog(stale, now=12.0, anchor=False) is None  # reported once
+    now_at = Pose.of([0.51, 0.0, 0.2])
+    bad = f.act([float("nan"), 0, 0], 0.0, now_at, now=12.5)
+    assert bad.hold and bad.target == now_at
+    assert f.act([0.0, 0.01, 0.0], 0.0, now_at, now=13.0).hold is False and not f.holding
+    assert f.check_watchdog(now_at, now=14.0, anchor=False) is not None  # a new silence is reported again
+
+
 def test_watchdog_holds_when_no_action_ever_arrived() -> None:
     hold = SafetyFilter(LIMITS).check_watchdog(Pose.of([0.5, 0.0, 0.2]), now=0.0)
     assert hold is not None and "never received" in hold.reason
