@@ -13,6 +13,16 @@ deterministic policy on fresh seeds every ``--eval-every`` env steps and at the 
   :class:`flora.shaping.PBRSMS`) over the sim's ground-truth progress, φ_true = progress · φ_max, plus
   the success reward. Only the potential differs from ``flora``; the policy never sees ground truth.
 
+Where the task reward R (the success that ends an episode) comes from, ``--success``:
+
+* ``sim`` (default) — the sim's own success flag;
+* ``classifier`` — a success classifier trained on the 5 demos' frames
+  (:mod:`flora.learning.success_classifier`, ``flora success train``), as on hardware and as in the
+  paper's real-robot comparison, whose "Sparse" baseline is a classifier-based R ∈ {0, 1}. Every
+  reward kind then gets R (and its episode end) from the classifier's score on the camera frame,
+  the demos are relabelled with it too (cut at the frame it first declares success), and FLORA
+  differs from sparse only by its shaping. Evaluation still counts the sim's true success.
+
 The loop runs the node graph's code in one process, without ROS: the sim arm behind its driver
 interface (:class:`flora.robot.sim_driver.SimArmDriver`, what ``sim_franka`` wraps), the bridge's
 :class:`flora.robot.safety.SafetyFilter` (``franka_bridge``), the Flow-Generator on each rendered
@@ -58,6 +68,7 @@ from flora.flow.generator import FlowConfig, FlowError, FlowGenerator
 from flora.flow.motion_flow import MotionFlow
 from flora.flow.relocate import RelocationError
 from flora.flow.roi import RoiSpec
+from flora.learning.success_classifier import SuccessClassifier
 from flora.rl.actions import ROTATION_SCALE, TRANSLATION_SCALE, to_physical
 from flora.rl.config import RLPDConfig
 from flora.rl.demo_bags import DemoRecord, read_demo_bags
@@ -84,12 +95,13 @@ EVAL_SEED_BASE = 100_000  # evaluation seeds: never used by the demos (0..) or t
 class OnlineReward:
     """One episode's reward of one kind; ``step`` gets the new frame's flow and the sim's info."""
 
-    def __init__(self, kind: str, artifact: RewardArtifact) -> None:
+    def __init__(self, kind: str, artifact: RewardArtifact, classifier: SuccessClassifier | None = None) -> None:
         from flora.reward import EpisodePotential, EpisodeReward
 
         if kind not in REWARDS:
             raise ValueError(f"unknown reward {kind!r}; known: {', '.join(REWARDS)}")
         self.kind = kind
+        self.classifier = classifier  # None: the sim's success flag is R
         self.artifact = artifact
         self.phi_max = artifact.phi_max
         self._potential = EpisodePotential(artifact) if kind == "flora" else None
@@ -102,9 +114,9 @@ class OnlineReward:
         elif self._dense is not None:
             self._dense.reset(info["ground_truth"]["progress"] * self.phi_max)
 
-    def step(self, flow: MotionFlow, info: dict) -> tuple[float, bool]:
+    def step(self, flow: MotionFlow, info: dict, rgb: np.ndarray) -> tuple[float, bool]:
         """(shaped reward of the transition into this frame, done); success ends the episode (terminal)."""
-        success = bool(info["success"])
+        success = bool(info["success"]) if self.classifier is None else self.classifier.success(rgb)
         if self._potential is not None:
             return float(self._flora.step(self._potential(flow).potential, success).reward), success
         if self._dense is not None:
@@ -126,6 +138,35 @@ def relabel(record: DemoRecord, kind: str, shaping: PBRSMSConfig) -> DemoEpisode
     phis = np.asarray(record.oracle_progress, float) * shaping.phi_max
     rewards = shape_trajectory(shaping, phis, env_rewards, terminal_last=record.terminated)["reward"]
     return DemoEpisode(record.observations, record.actions, rewards, record.terminated)
+
+
+def as_classified(record: DemoRecord, classifier: SuccessClassifier) -> DemoRecord | None:
+    """The demo as the success classifier sees it: success where it first declares it, the demo cut there.
+
+    None when it declares success on the very first frame (no transition would be left)."""
+    from flora.bags import BagReader
+    from flora.learning.success_classifier import first_declared
+    from flora.robot.topics import CameraTopics
+    from flora_msgs_py import sensors
+
+    assert record.stamps_ns is not None
+    wanted = {int(s) for s in record.stamps_ns}
+    frames = {m.stamp_ns: sensors.image_from_msg(m.msg) for m in BagReader(record.bag).messages([CameraTopics().color])
+              if m.stamp_ns in wanted}
+    missing = wanted - set(frames)
+    if missing:
+        raise ValueError(f"{record.bag}: no colour frame at {len(missing)} of its flow stamps")
+    first = first_declared(classifier.scores(np.stack([frames[int(s)] for s in record.stamps_ns])),
+                           classifier.config.threshold)
+    if first == 0:
+        return None
+    end = len(record.successes) if first is None else first + 1
+    successes = np.zeros(end, bool)
+    if first is not None:
+        successes[first] = True
+    return DemoRecord(record.bag, record.observations[:end], record.actions[:end - 1], record.potentials[:end],
+                      successes, None if record.oracle_progress is None else record.oracle_progress[:end],
+                      record.stamps_ns[:end])
 
 
 # --- the graph's path, in one process ------------------------------------------------------------------
@@ -209,7 +250,7 @@ class LockstepSim:
         t1 = time.perf_counter()
         flow = self.generator.step(step.obs["rgb"], step.obs["depth"], self.clock_ns)
         t2 = time.perf_counter()
-        reward, done = self.reward.step(flow, step.info)
+        reward, done = self.reward.step(flow, step.info, step.obs["rgb"])
         t3 = time.perf_counter()
         self.timings["sim"] += t1 - t0
         self.timings["flow"] += t2 - t1
@@ -234,12 +275,13 @@ def evaluate(learner: RLPDLearner, sim: LockstepSim, seeds: Sequence[int]) -> di
         if not sim.reset(seed):
             skipped.append(seed)
             continue
-        total, steps = 0.0, 0
-        while sim.obs is not None:
+        total, steps, succeeded = 0.0, 0, False
+        while sim.obs is not None and not succeeded:  # the sim's success ends it, whatever gives R
             closed = sim.step(learner.act(sim.obs.vector, deterministic=True))
             total += closed.reward
             steps += 1
-        successes.append(bool(sim.last_success))
+            succeeded = bool(closed.success)
+        successes.append(succeeded)
         progress.append(sim.max_progress)
         returns.append(total)
         lengths.append(steps)
@@ -270,14 +312,15 @@ class RunResult:
 
 def train(kind: str, records: Sequence[DemoRecord], artifact: RewardArtifact, roi_spec: RoiSpec,
           args: argparse.Namespace, config: RLPDConfig,
-          on_point: Callable[[RunResult], None] | None = None) -> RunResult:
+          on_point: Callable[[RunResult], None] | None = None,
+          classifier: SuccessClassifier | None = None) -> RunResult:
     """One run: RLPD from scratch with reward ``kind`` for ``args.env_steps``, evaluated along the way.
 
     ``on_point`` gets the result so far after every intermediate evaluation (the bench writes a partial JSON then,
     so a run cut short still reports its curve)."""
     started = time.monotonic()
     roi_names = list(artifact.roi_spec["names"])
-    sim = LockstepSim(args.task, args.variant, roi_spec, roi_names, OnlineReward(kind, artifact),
+    sim = LockstepSim(args.task, args.variant, roi_spec, roi_names, OnlineReward(kind, artifact, classifier),
                       image_size=args.image_size, max_episode_steps=args.max_episode_steps)
     episodes = [relabel(r, kind, artifact.shaping_config()) for r in records]
     learner = RLPDLearner(sim.obs_dim, sim.act_dim, config, demo_buffer=demo_buffer(episodes))
@@ -422,6 +465,16 @@ def prepare(task: str, artifact_path: Path | None, cache: Path, seed: int, demos
     return artifact_path, roi_spec, bags
 
 
+def success_classifier(path: Path, bags: Sequence[Path], seed: int) -> SuccessClassifier:
+    """The classifier at ``path``, trained there first on ``bags`` (``flora success train``) when it is missing."""
+    from flora.cli import main as flora
+
+    if not path.is_file() and flora(["success", "train", "--bags", *map(str, bags), "--out", str(path),
+                                     "--seed", str(seed), "--quiet"]) != 0:
+        raise RuntimeError(f"flora success train failed on {len(bags)} demos")
+    return SuccessClassifier.load(path)
+
+
 def cached_roi_spec(task: str, variant: str, cache: Path) -> Path:
     """The task's RoI spec referenced on ``variant``'s seed-0 frame (``flora roi from-sim``), made once in ``cache``."""
     from flora.cli import main as flora
@@ -487,6 +540,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="seed of the networks, training episodes and demos")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override an RLPDConfig field (repeatable), e.g. --set init_temperature=0.01")
+    p.add_argument("--success", choices=("sim", "classifier"), default="sim",
+                   help="where R comes from: the sim's success flag (default) or a success classifier trained on "
+                        "the demos' frames, as on hardware (the paper's classifier-based sparse R)")
+    p.add_argument("--success-classifier", type=Path, default=None,
+                   help="with --success classifier: use this classifier (default: trained once into the cache)")
     p.add_argument("--artifact", type=Path, default=None, help="reuse this reward artifact (no recording/learning)")
     p.add_argument("--cache", type=Path, default=None, help="default bench/results/rl_sim_cache/<task>/seed<seed>")
     p.add_argument("--roi-reference", choices=("default", "variant"), default="default",
@@ -545,20 +603,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     roi_names = list(artifact.roi_spec["names"])
     records = read_demo_bags(bags, artifact, args.task, str(roi_path), roi_names, TRANSLATION_SCALE, ROTATION_SCALE,
                              args.task == "bulb_unscrew")
+    classifier = None
+    classifier_path = args.success_classifier or cache / "success_classifier.pt"
+    if args.success == "classifier":
+        classifier = success_classifier(classifier_path, bags, args.seed)
+        classified = [as_classified(r, classifier) for r in records]
+        for r, c in zip(records, classified, strict=True):
+            declared = "on its first frame: left out" if c is None else (
+                f"at frame {len(c.successes) - 1}" if c.terminated else "never")
+            recorded = np.flatnonzero(r.successes)
+            print(f"rl_sim: {r.bag.name}: recorded success at frame "
+                  f"{int(recorded[0]) if len(recorded) else '-'}, the classifier declares it {declared}", flush=True)
+        records = [c for c in classified if c is not None]
+        if not records:
+            raise RuntimeError("the success classifier declares success on the first frame of every demo")
     print(f"rl_sim: {args.task}/{args.variant}, artifact {artifact_path}, {len(records)} demos "
           f"({sum(len(r.actions) for r in records)} transitions), UTD {config.utd_ratio}, batch {config.batch_size}, "
           f"{config.num_critics} critics, rewards {', '.join(args.rewards)}", flush=True)
     if args.roi_reference == "variant" and args.variant != "default":
         roi_path = cached_roi_spec(args.task, args.variant, cache)
     roi_spec = RoiSpec.load(roi_path)
-    out = args.out or RESULTS / f"rl_sim_{args.task}_{args.variant}.json"
+    suffix = "" if args.success == "sim" else f"_{args.success}"
+    out = args.out or RESULTS / f"rl_sim_{args.task}_{args.variant}{suffix}.json"
     header = {
         "task": args.task, "variant": args.variant, "env_steps": args.env_steps, "utd_ratio": config.utd_ratio,
         "seed": args.seed, "eval_seeds": [EVAL_SEED_BASE + args.seed * 1000 + i for i in range(args.eval_episodes)],
         "curve_episodes": args.curve_episodes or args.eval_episodes, "eval_every": args.eval_every,
         "artifact": str(artifact_path), "roi_spec": str(roi_path), "demo_bags": [str(b) for b in bags],
         "roi_reference": args.roi_reference, "rl_config": config.to_dict(), "image_size": args.image_size,
-        "max_episode_steps": args.max_episode_steps,
+        "max_episode_steps": args.max_episode_steps, "success": args.success,
+        "success_classifier": None if classifier is None else {"path": str(classifier_path),
+                                                               "report": classifier.report},
         "dense_reward": "PBRS-MS with the artifact's shaping over phi = ground-truth progress * phi_max, + success",
         "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
     }
@@ -574,7 +649,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return png
 
     for kind in args.rewards:
-        results.append(train(kind, records, artifact, roi_spec, args, config, on_point=write))
+        results.append(train(kind, records, artifact, roi_spec, args, config, on_point=write, classifier=classifier))
         write()
 
     print(f"\n{args.task}/{args.variant}: {args.env_steps} env steps, UTD {config.utd_ratio}, "

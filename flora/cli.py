@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "flora.commands.reward",
     "flora.commands.roi",
     "flora.commands.sim",
+    "flora.commands.success",
 )
 
 

@@ -41,6 +41,7 @@ import torch
 from torch import nn
 
 from flora.flow.motion_flow import MotionFlow
+from flora.learning.frame_cnn import TorchThreads
 from flora.learning.surrogate import SurrogateScore, SurrogateWeights, surrogate_objective
 from flora.potential.primitives import centroid
 
@@ -133,21 +134,6 @@ class FlowTransformer(nn.Module):
         return torch.sigmoid(self.potential_head(h)).squeeze(-1), self.stage_head(h)
 
 
-class _Threads:
-    """torch's intra-op thread count set for a block and restored after (a library should not leak it)."""
-
-    def __init__(self, n: int) -> None:
-        self.n = n
-        self.before = 0
-
-    def __enter__(self) -> None:
-        self.before = torch.get_num_threads()
-        torch.set_num_threads(self.n)
-
-    def __exit__(self, *exc: object) -> None:
-        torch.set_num_threads(self.before)
-
-
 def relaxed_losses(potentials: torch.Tensor, logits: torch.Tensor, labels: torch.Tensor, valid: torch.Tensor,
                    config: NeuralPotentialConfig) -> dict[str, torch.Tensor]:
     """The three relaxed terms (module docstring), each a mean over the batch's demos; (B, T) inputs."""
@@ -212,7 +198,7 @@ class NeuralPotential:
         optimiser = torch.optim.AdamW(self.model.parameters(), lr=self.config.lr,
                                       weight_decay=self.config.weight_decay)
         self.model.train()
-        with _Threads(self.config.threads), torch.random.fork_rng(devices=[]):
+        with TorchThreads(self.config.threads), torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.config.seed + 1)  # dropout masks
             for _ in range(self.config.steps):
                 potentials, logits = self.model(x, ~valid)
@@ -227,7 +213,7 @@ class NeuralPotential:
 
     def predict(self, flows: Sequence[MotionFlow]) -> tuple[np.ndarray, np.ndarray]:
         """Potentials (T,) float64 and predicted stages (T,) int64 of one trajectory."""
-        with _Threads(self.config.threads), torch.no_grad():
+        with TorchThreads(self.config.threads), torch.no_grad():
             potentials, logits = self.model(self._tensor(flows)[None])
         return potentials[0].numpy().astype(np.float64), logits[0].argmax(-1).numpy().astype(np.int64)
 

@@ -47,6 +47,8 @@ class DemoRecord:
     """(T,) bool: the sparse success signal of every frame."""
     oracle_progress: np.ndarray | None
     """(T,) the sim's ground-truth progress in [0, 1] (ORACLE ONLY); None outside the sim."""
+    stamps_ns: np.ndarray | None = None
+    """(T,) the frames' header stamps (to find a frame's camera image in the bag)."""
 
     @property
     def terminated(self) -> bool:
@@ -116,7 +118,8 @@ def read_demo_bags(
         if len(acts) == 0:
             continue
         out.append(DemoRecord(bag, np.array(observations), np.array(acts), np.array(potentials, float),
-                              np.asarray(demo.successes, bool), demo.oracle_progress))
+                              np.asarray(demo.successes, bool), demo.oracle_progress,
+                              np.asarray(demo.stamps_ns, np.int64)))
     if bags and not out:
         raise ValueError(f"none of the {len(bags)} demo bags is usable (see the warnings above)")
     return out

@@ -142,3 +142,31 @@ def test_a_run_whose_flow_never_starts_stops_and_says_why(setup: dict, monkeypat
     config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, batch_size=16, learning_starts=8, seed=0)
     with pytest.raises(RuntimeError, match=r"could not start on 2 episodes in a row .*RelocationError"):
         bench.train("sparse", setup["records"], setup["artifact"], unlike, args, config)
+
+
+def test_with_a_success_classifier_the_demos_end_where_it_declares(setup: dict) -> None:
+    from flora.learning.success_classifier import SuccessClassifierConfig, frames_from_bags, train_success_classifier
+
+    bench, (record,) = setup["bench"], setup["records"]
+    model = train_success_classifier(frames_from_bags(setup["bags"], 2),
+                                     SuccessClassifierConfig(size=32, width=8, iterations=150, batch=16))
+    first = model.report["demos"][0]["declared"]
+    assert first is not None and first > 0
+    classified = bench.as_classified(record, model)
+    assert len(classified.successes) == first + 1 and classified.successes[-1] and classified.successes.sum() == 1
+    assert classified.terminated and len(classified.actions) == first
+    np.testing.assert_array_equal(classified.observations, record.observations[: first + 1])
+    assert bench.relabel(classified, "sparse", setup["artifact"].shaping_config()).rewards[-1] == 1.0
+    # A tiny run whose R comes from the classifier's score of each rendered frame.
+    args = argparse.Namespace(task="box_open", variant="default", env_steps=20, eval_every=0, eval_episodes=1,
+                              curve_episodes=1, seed=0, image_size=224, max_episode_steps=10, quiet=True)
+    config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, batch_size=16, learning_starts=8, seed=0)
+    result = bench.train("sparse", [classified], setup["artifact"], RoiSpec.load(setup["roi"]), args, config,
+                         classifier=model)
+    assert result.final["env_steps"] == 20
+    # It never declares: the whole demo, cut by its end, not terminal; it declares on frame 0: left out.
+    model.scores = lambda frames: np.zeros(len(frames))
+    never = bench.as_classified(record, model)
+    assert not never.terminated and len(never.actions) == len(record.actions)
+    model.scores = lambda frames: np.ones(len(frames))
+    assert bench.as_classified(record, model) is None
