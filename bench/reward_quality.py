@@ -52,6 +52,7 @@ from flora.eval.results import write_json
 from flora.learning.config import LearnConfig
 from flora.learning.dataset import DatasetError, Demo, DemoSet, load_demo
 from flora.learning.task_spec import TaskSpec
+from flora.sim.record import record_cached
 
 VARIANTS = ("default", "position1", "position2", "view1", "object1", "object2")
 TARGETS = {"process_alignment_default": 0.95, "process_alignment_ood": 0.85, "reward_rank": 0.8,
@@ -59,24 +60,6 @@ TARGETS = {"process_alignment_default": 0.95, "process_alignment_ood": 0.85, "re
 
 
 # --- recording (cached per bag) --------------------------------------------------------------------
-def _record(task: str, variant: str, policy: str, seed: int, out: Path, size: int, envs: dict) -> Path:
-    from flora.sim import make_env
-    from flora.sim.record import POLICY_KINDS, record_episode
-    from flora.sim.scripted import make_policy
-
-    path = out / f"{task}_{variant}_{policy}_seed{seed:04d}.mcap"
-    if path.is_file():
-        return path
-    if variant not in envs:
-        envs[variant] = make_env(task, variant, image_size=size)
-    env = envs[variant]
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".part")
-    record_episode(env, make_policy(POLICY_KINDS[policy], env, seed=seed), tmp, seed, 1, policy)
-    tmp.replace(path)
-    return path
-
-
 # --- flows (cached per bag) ------------------------------------------------------------------------
 # One cache format for every reward-quality benchmark (flora.eval.flow_cache).
 _save_demo = save_demo_npz
@@ -241,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         demos, skipped = [], []
         seed = 0
         while len(demos) < args.demos and seed < 2 * args.demos + 5:
-            bag = _record(args.task, "default", "scripted", seed, cache / "demos", args.image_size, envs)
+            bag = record_cached(args.task, "default", "scripted", seed, cache / "demos", args.image_size, envs)
             try:
                 demo, method = _flows(bag, args.task, "default", seed, spec, specs, args.image_size, cache / "flows")
                 if method != "default spec":
@@ -279,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
             for kind, policy in (("success", "scripted"), ("noisy", "noisy"), ("random", "random")):
                 got, seed = 0, args.test_seed
                 while got < args.per_set and seed < args.test_seed + 4 * args.per_set:
-                    bag = _record(args.task, variant, policy, seed, cache / variant, args.image_size, envs)
+                    bag = record_cached(args.task, variant, policy, seed, cache / variant, args.image_size, envs)
                     seed += 1
                     try:
                         demo, method = _flows(bag, args.task, variant, seed - 1, spec, specs, args.image_size,

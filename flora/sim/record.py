@@ -167,3 +167,25 @@ def record_episodes(task: str, variant: str, episodes: int, seed: int, out_dir: 
     finally:
         env.close()
     return summary
+
+
+def record_cached(task: str, variant: str, policy: str, seed: int, out: Path, image_size: int,
+                  envs: dict[str, Any]) -> Path:
+    """``out/<task>_<variant>_<policy>_seed<seed>.mcap``, recorded unless it is there (the benches' shared cache).
+
+    ``envs`` keeps one env per variant between calls (making one costs more than an episode). The bag
+    is written under a temporary name and renamed, so an interrupted run leaves no half bag behind."""
+    from flora.sim import make_env
+    from flora.sim.scripted import make_policy
+
+    path = out / f"{task}_{variant}_{policy}_seed{seed:04d}.mcap"
+    if path.is_file():
+        return path
+    if variant not in envs:
+        envs[variant] = make_env(task, variant, image_size=image_size)
+    env = envs[variant]
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".part")
+    record_episode(env, make_policy(POLICY_KINDS[policy], env, seed=seed), tmp, seed, 1, policy)
+    tmp.replace(path)
+    return path
