@@ -642,7 +642,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def write(running: RunResult | None = None) -> Path:
         done = [*results, running] if running is not None else results
         png = plot(done, out.with_suffix(".png"), f"RLPD on {args.task}/{args.variant}: "
-                   f"{args.env_steps} env steps, UTD {config.utd_ratio}")
+                   f"{args.env_steps} env steps, UTD {config.utd_ratio}, R from the {args.success}")
         payload = {**header, "partial": running is not None, "wall_s": round(time.monotonic() - started, 1),
                    "plot": str(png), "results": {r.reward: _result_dict(r) for r in done}}
         write_json(out, payload)
