@@ -45,6 +45,7 @@ __all__ = [
     "describe",
     "load_demo",
     "load_demos",
+    "sample_and_hold",
     "split",
 ]
 
@@ -114,7 +115,7 @@ class DemoSet:
     skipped: list[tuple[Path, str]] = field(default_factory=list)
 
 
-def _sample_and_hold(stamps: np.ndarray, times: Sequence[int], values: Sequence[Any], default: Any) -> list[Any]:
+def sample_and_hold(stamps: np.ndarray, times: Sequence[int], values: Sequence[Any], default: Any) -> list[Any]:
     """For each frame stamp, the last value published at or before it (``default`` before the first)."""
     if not len(times):
         return [default] * len(stamps)
@@ -235,12 +236,12 @@ def load_demo(
         source = reader.metadata().get("flora.flow_extract", {}).get("source")
         if source and Path(source).is_file() and Path(source).resolve() != path.resolve():
             success_t, success_v, truth_t, truth_v = _signals_from(Path(source))
-    successes = np.array(_sample_and_hold(stamps, success_t, success_v, False), dtype=bool)
+    successes = np.array(sample_and_hold(stamps, success_t, success_v, False), dtype=bool)
     if not success_t:
         warnings.warn(f"{path}: no {flora_topics.success} topic; success taken as False throughout", stacklevel=2)
     oracle_stages = oracle_progress = None
     if truth_t:
-        held = _sample_and_hold(stamps, truth_t, truth_v, truth_v[int(np.argmin(truth_t))])
+        held = sample_and_hold(stamps, truth_t, truth_v, truth_v[int(np.argmin(truth_t))])
         oracle_stages = np.array([h[0] for h in held], dtype=np.int64)
         oracle_progress = np.array([h[1] for h in held], dtype=np.float64)
     return Demo(

@@ -102,6 +102,7 @@ def label_frames(successes: np.ndarray, margin_steps: int) -> np.ndarray:
 def frames_from_bags(bags: Sequence[str | Path], margin_steps: int = 5) -> SuccessFrames:
     """Colour frames and their labels from demonstration bags (success sampled and held by stamp)."""
     from flora.bags import BagError, BagReader
+    from flora.learning.dataset import sample_and_hold
     from flora.robot.topics import CameraTopics, FloraTopics
     from flora_msgs_py import sensors
 
@@ -123,13 +124,7 @@ def frames_from_bags(bags: Sequence[str | Path], margin_steps: int = 5) -> Succe
         if not success:
             raise ValueError(f"{bag}: no success signal on {topics.success} to label its frames with")
         stamps = sorted(color)
-        signal_stamps = sorted(success)
-        held, j, current = [], 0, False
-        for s in stamps:  # sample and hold: a frame takes the latest signal at or before its stamp
-            while j < len(signal_stamps) and signal_stamps[j] <= s:
-                current = success[signal_stamps[j]]
-                j += 1
-            held.append(current)
+        held = sample_and_hold(np.array(stamps, np.int64), list(success), list(success.values()), False)
         out.frames.append(np.stack([color[s] for s in stamps]))
         out.labels.append(label_frames(np.array(held), margin_steps))
         out.bags.append(str(bag))

@@ -133,6 +133,12 @@ def test_potential_dwell_declares_success_after_the_final_milestone_holds(tmp_pa
         launcher.stop()
 
 
+def launch_camera_clock(tmp_path: Path, ros_env: dict):
+    """The success node as when recording demos: the operator's topic, a signal per colour image."""
+    return launch([{"name": "success", "module": "flora_nodes.success",
+                    "parameters": {"source": "operator_topic", "clock": "camera"}}], tmp_path / "logs", ros_env)
+
+
 def test_camera_clock_answers_each_image_for_demonstrations(tmp_path: Path, ros_env: dict, participant) -> None:
     """Recording demos: no reward yet, so the node answers colour images; episodes follow EpisodeEvent START."""
     import numpy as np
@@ -142,9 +148,7 @@ def test_camera_clock_answers_each_image_for_demonstrations(tmp_path: Path, ros_
 
     from flora_msgs_py import sensors
 
-    launcher = participant.watch(launch([{"name": "success", "module": "flora_nodes.success",
-                                          "parameters": {"source": "operator_topic", "clock": "camera"}}],
-                                        tmp_path / "logs", ros_env))
+    launcher = participant.watch(launch_camera_clock(tmp_path, ros_env))
     try:
         signals = participant.record(SuccessSignal, "/flora/success")
         images = participant.publisher(Image, "/camera/camera/color/image_raw")
@@ -200,9 +204,7 @@ def test_a_start_sent_before_the_node_started_still_reaches_it(tmp_path: Path, r
     start = 7 * NS_PER_S
     events.publish(convert.to_ros("flora_msgs/msg/EpisodeEvent", convert.episode_event_fields(
         convert.EPISODE_START, 4, start)))
-    launcher = participant.watch(launch([{"name": "success", "module": "flora_nodes.success",
-                                          "parameters": {"source": "operator_topic", "clock": "camera"}}],
-                                        tmp_path / "logs", ros_env))
+    launcher = participant.watch(launch_camera_clock(tmp_path, ros_env))
     try:
         signals = participant.record(SuccessSignal, "/flora/success")
         images = participant.publisher(Image, "/camera/camera/color/image_raw")
