@@ -331,6 +331,7 @@ def train(kind: str, records: Sequence[DemoRecord], artifact: RewardArtifact, ro
     bar = _progress_bar(args.env_steps, f"{args.task}/{args.variant} {kind}", args.quiet)
     next_eval = args.eval_every if args.eval_every > 0 else args.env_steps + 1
     episode, total, length = 0, 0.0, 0
+    action_abs, obs_abs = 0.0, 0.0  # the episode's mean |action| and largest |standardised observation|
     reset_ok = False
     failed_in_a_row = 0
     while learner.env_steps < args.env_steps:
@@ -338,13 +339,17 @@ def train(kind: str, records: Sequence[DemoRecord], artifact: RewardArtifact, ro
             reset_ok = sim.reset(args.seed + episode)
             episode += 1
             total, length = 0.0, 0
+            action_abs, obs_abs = 0.0, 0.0
             failed_in_a_row = 0 if reset_ok else failed_in_a_row + 1
             if failed_in_a_row >= MAX_FAILED_STARTS_IN_A_ROW:
                 raise RuntimeError(
                     f"{args.task}/{args.variant}: the flow could not start on {failed_in_a_row} episodes in a row "
                     f"(last: {sim.failed_starts[-1][1]}); for another camera or object, try --roi-reference variant")
             continue
-        closed = sim.step(learner.act(sim.obs.vector))
+        action = learner.act(sim.obs.vector)
+        action_abs += float(np.abs(action).mean())
+        obs_abs = max(obs_abs, float(np.abs(learner.agent.standardise(sim.obs.vector)).max()))
+        closed = sim.step(action)
         learner.observe(closed.obs, closed.action, closed.reward, closed.next_obs, closed.terminated, closed.truncated)
         t0 = time.perf_counter()
         learner.train_step()
@@ -356,7 +361,10 @@ def train(kind: str, records: Sequence[DemoRecord], artifact: RewardArtifact, ro
             result.episodes.append({"episode": episode - 1, "seed": args.seed + episode - 1,
                                     "env_steps": learner.env_steps, "steps": length, "return": round(total, 6),
                                     "success": int(closed.success), "max_progress": round(sim.max_progress, 4),
-                                    "wall_s": round(time.monotonic() - started - eval_s, 3)})
+                                    "wall_s": round(time.monotonic() - started - eval_s, 3),
+                                    "mean_abs_action": round(action_abs / max(length, 1), 4),
+                                    "max_abs_std_obs": round(obs_abs, 2),
+                                    **{k: round(float(v), 5) for k, v in learner.last_metrics.items()}})
             recent = result.episodes[-10:]
             bar.set_postfix(train_success=f"{sum(e['success'] for e in recent)}/{len(recent)}",
                             progress=f"{np.mean([e['max_progress'] for e in recent]):.2f}",

@@ -148,6 +148,11 @@ class RLPDAgent:
     def _normalise(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.obs_loc) / self.obs_scale
 
+    def standardise(self, obs: np.ndarray) -> np.ndarray:
+        """``obs`` as the networks see it (after the fixed standardisation), for diagnostics."""
+        x = torch.as_tensor(np.asarray(obs, np.float32), device=self.device)
+        return self._normalise(x).cpu().numpy()
+
     @property
     def temperature(self) -> float:
         """Current α = exp(log α)."""

@@ -44,3 +44,11 @@ def test_acting_on_raw_observations_equals_acting_on_standardised_ones_without()
     np.testing.assert_array_equal(restored.act(raw, deterministic=True), normed.act(raw, deterministic=True))
     with pytest.raises(ValueError, match="positive scale"):
         normed.set_observation_normalisation(loc, np.zeros(3))
+
+
+def test_standardise_shows_what_the_networks_see() -> None:
+    agent = RLPDAgent(3, 2, small_config())
+    raw = np.array([[0.54, -0.2, 0.7]], np.float32)
+    np.testing.assert_array_equal(agent.standardise(raw), raw)  # identity until set
+    agent.set_observation_normalisation(np.array([0.5, -0.2, 0.7]), np.array([0.02, 0.05, 0.01]))
+    np.testing.assert_allclose(agent.standardise(raw), [[2.0, 0.0, 0.0]], atol=1e-5)
