@@ -56,7 +56,12 @@ class RLPDConfig:
     0.49 after 3000 env steps and the policy's entropy 2.75 nats (near uniform over the 4-D box) — most of a
     12k-step budget spent acting at random; with 0.01 the entropy reached the target within 3000 steps."""
     target_entropy: float | None = None
-    """Entropy target of the temperature loss; None means −act_dim (SAC's heuristic; RLPD uses −act_dim/2)."""
+    """Entropy target of the temperature loss; None means −act_dim/2 (RLPD's ``target_entropy``; SAC's heuristic is
+    −act_dim). Measured (bench/rl_sim.py, box_open, FLORA reward, RL seed 0, session 15): with −act_dim, α fell to
+    0.005 by 3000 env steps and the policy, after 15 successes in a row, stopped lifting the lid and never did again
+    (0/20 at 4k, 8k and 12k); with −act_dim/2, RL seeds 0 and 2 were at 20/20 at 8k, but seed 1, at 20/20 at 4k,
+    collapsed near 5.6k (0/20 at 8k) — a reward the policy learnt to game, not the temperature (README,
+    Performance)."""
     backup_entropy: bool = False
     """Subtract α·log π(a'|s') in the TD target. False is RLPD/SERL's "no entropy backup"."""
     demo_fraction: float = 0.5
@@ -130,8 +135,8 @@ class RLPDConfig:
             raise ValueError(f"device must be 'auto', 'cpu' or 'cuda[:N]', got {self.device!r}")
 
     def resolved_target_entropy(self, act_dim: int) -> float:
-        """``target_entropy``, or −act_dim when it is None."""
-        return float(-act_dim) if self.target_entropy is None else float(self.target_entropy)
+        """``target_entropy``, or −act_dim/2 when it is None."""
+        return -act_dim / 2.0 if self.target_entropy is None else float(self.target_entropy)
 
     def resolved_group_size(self, device: torch.device) -> int | None:
         """Members per critic group on ``device`` (None: one group of all members)."""

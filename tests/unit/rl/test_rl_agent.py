@@ -141,7 +141,7 @@ def test_act_shapes_range_and_default_target_entropy() -> None:
     np.testing.assert_array_equal(agent.act(np.ones(3), deterministic=True), agent.act(np.ones(3), deterministic=True))
     with pytest.raises(ValueError, match="obs must be"):
         agent.act(np.zeros(4))
-    assert agent.target_entropy == -2.0
+    assert agent.target_entropy == -1.0  # −act_dim/2, RLPD's
 
 
 def test_optimisers_step_the_modules_parameters_after_load_state_dict() -> None:
@@ -190,7 +190,7 @@ def test_config_validation_and_round_trip() -> None:
     cfg = RLPDConfig(hidden_dims=[64, 32], target_entropy=-1.5)
     assert cfg.hidden_dims == (64, 32)
     assert RLPDConfig.from_dict(cfg.to_dict()) == cfg
-    assert RLPDConfig().resolved_target_entropy(4) == -4.0
+    assert RLPDConfig().resolved_target_entropy(4) == -2.0
     for bad in (
         {"critic_subset": 11},
         {"gamma": 1.0},
