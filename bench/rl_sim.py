@@ -49,13 +49,14 @@ Run: ``MUJOCO_GL=egl nice -n 5 .venv/bin/python bench/rl_sim.py --task box_open 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -107,21 +108,30 @@ class OnlineReward:
         self._potential = EpisodePotential(artifact) if kind == "flora" else None
         self._flora = EpisodeReward(artifact) if kind == "flora" else None
         self._dense: PBRSMS | None = PBRSMS.from_config(artifact.shaping_config()) if kind == "dense" else None
+        self.last: dict[str, Any] = {}  # the last frame's potential, stage and milestone (for --trace)
 
     def start(self, flow0: MotionFlow, info: dict) -> None:
         if self._potential is not None:
-            self._flora.start(self._potential.start(flow0).potential)
+            value = self._potential.start(flow0)
+            self._flora.start(value.potential)
+            self.last = {"potential": value.potential, "stage": value.stage, "milestone": 0}
         elif self._dense is not None:
             self._dense.reset(info["ground_truth"]["progress"] * self.phi_max)
+            self.last = {"potential": info["ground_truth"]["progress"] * self.phi_max, "milestone": 0}
 
     def step(self, flow: MotionFlow, info: dict, rgb: np.ndarray) -> tuple[float, bool]:
         """(shaped reward of the transition into this frame, done); success ends the episode (terminal)."""
         success = bool(info["success"]) if self.classifier is None else self.classifier.success(rgb)
         if self._potential is not None:
-            return float(self._flora.step(self._potential(flow).potential, success).reward), success
+            value = self._potential(flow)
+            shaped = self._flora.step(value.potential, success)
+            self.last = {"potential": value.potential, "stage": value.stage, "milestone": shaped.milestone}
+            return float(shaped.reward), success
         if self._dense is not None:
             phi = info["ground_truth"]["progress"] * self.phi_max
-            return float(self._dense.step(phi, env_reward=float(success), terminal=success).reward), success
+            shaped = self._dense.step(phi, env_reward=float(success), terminal=success)
+            self.last = {"potential": phi, "milestone": shaped.milestone}
+            return float(shaped.reward), success
         return float(success), success
 
 
@@ -175,7 +185,7 @@ class LockstepSim:
 
     def __init__(self, task: str, variant: str, roi_spec: RoiSpec, roi_names: Sequence[str], reward: OnlineReward,
                  image_size: int = 224, max_episode_steps: int = 100, translation_scale: float = TRANSLATION_SCALE,
-                 rotation_scale: float = ROTATION_SCALE) -> None:
+                 rotation_scale: float = ROTATION_SCALE, trace: TextIO | None = None) -> None:
         from flora.sim import make_env
 
         self.env = make_env(task, variant, image_size=image_size)
@@ -195,6 +205,9 @@ class LockstepSim:
         self.obs: Observation | None = None
         self.last_success = False
         self.max_progress = 0.0  # ground truth, reported only (never observed, never rewarded except by dense)
+        self.trace = trace  # JSON lines, one per frame: what the reward saw against the sim's truth
+        self.episode_seed = -1
+        self.phase = "train"
 
     @property
     def act_dim(self) -> int:
@@ -203,6 +216,21 @@ class LockstepSim:
     @property
     def obs_dim(self) -> int:
         return PROPRIO_DIM + FEATURES_PER_ROI * len(self.roi_names)
+
+    def _trace(self, step, flow: MotionFlow, reward: float, action: np.ndarray | None = None) -> None:
+        truth = step.info["ground_truth"]
+        centres = {} if flow.centres is None else {
+            n: [round(float(v), 4) for v in c] for n, c in zip(flow.names, flow.centres, strict=True)}
+        visible = {n: round(float(flow.roi_visible(n).mean()), 3) if flow.roi_visible(n).size else 0.0
+                   for n in flow.names}
+        row = {"phase": self.phase, "seed": self.episode_seed, "t": self.generator.step_index,
+               "reward": round(reward, 5), "success": bool(step.info["success"]),
+               **{k: round(float(v), 5) if isinstance(v, float) else v for k, v in self.reward.last.items()},
+               "action": None if action is None else [round(float(a), 6) for a in action],
+               "gt_progress": round(float(truth["progress"]), 4), "gt_stage": int(truth["stage_now"]),
+               "centres": centres, "visible": visible,
+               "keypoints": {k: [round(float(v), 4) for v in np.ravel(x)] for k, x in truth["keypoints"].items()}}
+        self.trace.write(json.dumps(row) + "\n")
 
     def _frame(self, step, flow: MotionFlow) -> None:
         pose = self.driver.measured()
@@ -229,6 +257,9 @@ class LockstepSim:
         self.timings["reward"] += time.perf_counter() - t2
         self.assembler.start_episode(self.clock_ns)
         self.max_progress = float(step.info["ground_truth"]["progress"])
+        self.episode_seed = int(seed)
+        if self.trace is not None:
+            self._trace(step, flow0, 0.0)
         self._frame(step, flow0)
         self.obs, closed = self.assembler.poll()
         assert self.obs is not None and closed is None
@@ -256,6 +287,8 @@ class LockstepSim:
         self.timings["flow"] += t2 - t1
         self.timings["reward"] += t3 - t2
         self.max_progress = max(self.max_progress, float(step.info["ground_truth"]["progress"]))
+        if self.trace is not None:
+            self._trace(step, flow, reward, action)
         self._frame(step, flow)
         self.assembler.add_reward(self.clock_ns, reward, bool(step.info["success"]), done)
         self.obs, closed = self.assembler.poll()
@@ -271,6 +304,7 @@ class LockstepSim:
 def evaluate(learner: RLPDLearner, sim: LockstepSim, seeds: Sequence[int]) -> dict[str, Any]:
     """Deterministic policy on ``seeds`` (no learning); episodes whose flow cannot start are counted apart."""
     successes, returns, lengths, progress, skipped, episodes = [], [], [], [], [], []
+    sim.phase = "eval"
     for seed in seeds:
         if not sim.reset(seed):
             skipped.append(seed)
@@ -287,6 +321,7 @@ def evaluate(learner: RLPDLearner, sim: LockstepSim, seeds: Sequence[int]) -> di
         lengths.append(steps)
         episodes.append({"seed": int(seed), "success": successes[-1], "max_progress": round(float(progress[-1]), 4),
                          "return": round(total, 4), "steps": steps})
+    sim.phase = "train"
     n = len(successes)
     return {"episodes": n, "successes": int(sum(successes)), "success_rate": (sum(successes) / n) if n else 0.0,
             "mean_return": float(np.mean(returns)) if returns else 0.0,
@@ -320,8 +355,13 @@ def train(kind: str, records: Sequence[DemoRecord], artifact: RewardArtifact, ro
     so a run cut short still reports its curve)."""
     started = time.monotonic()
     roi_names = list(artifact.roi_spec["names"])
+    trace, trace_path = None, getattr(args, "trace", None)
+    if trace_path is not None:
+        path = trace_path if len(args.rewards) == 1 else trace_path.with_name(f"{trace_path.stem}_{kind}.jsonl")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        trace = path.open("w", encoding="utf-8")
     sim = LockstepSim(args.task, args.variant, roi_spec, roi_names, OnlineReward(kind, artifact, classifier),
-                      image_size=args.image_size, max_episode_steps=args.max_episode_steps)
+                      image_size=args.image_size, max_episode_steps=args.max_episode_steps, trace=trace)
     episodes = [relabel(r, kind, artifact.shaping_config()) for r in records]
     learner = RLPDLearner(sim.obs_dim, sim.act_dim, config, demo_buffer=demo_buffer(episodes))
     eval_seeds = [EVAL_SEED_BASE + args.seed * 1000 + i for i in range(args.eval_episodes)]
@@ -401,6 +441,8 @@ def train(kind: str, records: Sequence[DemoRecord], artifact: RewardArtifact, ro
     result.failed_starts = sim.failed_starts
     result.last_metrics = {k: float(v) for k, v in learner.last_metrics.items()}
     sim.close()
+    if trace is not None:
+        trace.close()
     return result
 
 
@@ -566,6 +608,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         "peg_insert 150, bulb_unscrew 300)")
     p.add_argument("--out", type=Path, default=None, help="JSON (default bench/results/rl_sim_<task>_<variant>.json)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--trace", type=Path, default=None,
+                   help="write every frame (training and evaluation) as a JSON line: the action that led to it, "
+                        "potential, stage, milestone, reward, the RoIs' carried centres and visibility, and the sim's "
+                        "true progress and keypoints — to see what a policy does to the reward (an episode replays "
+                        "from its seed and actions); with several rewards, <stem>_<reward>.jsonl")
     args = p.parse_args(argv)
     rewards = [r.strip() for r in args.rewards.split(",") if r.strip()]
     bad = [r for r in rewards if r not in REWARDS]

@@ -170,3 +170,41 @@ def test_with_a_success_classifier_the_demos_end_where_it_declares(setup: dict) 
     assert not never.terminated and len(never.actions) == len(record.actions)
     model.scores = lambda frames: np.ones(len(frames))
     assert bench.as_classified(record, model) is None
+
+
+def test_the_trace_has_a_row_per_frame_with_the_reward_and_the_truth(setup: dict) -> None:
+    import json
+
+    tmp = setup["tmp"]
+    trace = tmp / "trace.jsonl"
+    assert setup["bench"].main(["--task", "box_open", "--env-steps", "8", "--rewards", "flora", "--eval-every", "0",
+                                "--eval-episodes", "1", "--max-episode-steps", "4", "--artifact",
+                                str(tmp / "reward.yaml"), "--cache", str(tmp), "--out", str(tmp / "traced.json"),
+                                "--trace", str(trace), "--quiet"]) == 0
+    rows = [json.loads(line) for line in trace.read_text().splitlines()]
+    train = [r for r in rows if r["phase"] == "train"]
+    evaluation = [r for r in rows if r["phase"] == "eval"]
+    # 8 training steps in episodes of at most 4 (each with its first frame), one evaluation episode of at most 4
+    assert len(train) - sum(r["t"] == 0 for r in train) == 8
+    assert 2 <= len(evaluation) <= 5 and evaluation[0]["t"] == 0
+    data = json.loads((tmp / "traced.json").read_text())
+    returns = {}
+    for r in train:
+        returns[r["seed"]] = returns.get(r["seed"], 0.0) + r["reward"]
+    recorded = {e["seed"]: e["return"] for e in data["results"]["flora"]["train_episodes"]}
+    assert recorded and all(abs(returns[s] - v) < 1e-3 for s, v in recorded.items())
+    row = train[1]
+    assert set(row["centres"]) == {"gripper", "handle", "box"} and 0.0 <= row["visible"]["handle"] <= 1.0
+    assert {"potential", "stage", "milestone", "gt_progress", "gt_stage", "keypoints"} <= set(row)
+    assert train[0]["action"] is None and len(row["action"]) == 4 and all(-1 <= a <= 1 for a in row["action"])
+    # bench/rl_trace.py reads it back: one line per episode, its return the one the bench recorded
+    spec = importlib.util.spec_from_file_location("rl_trace_bench", ROOT / "bench" / "rl_trace.py")
+    rl_trace = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rl_trace)
+    summaries = [rl_trace.summarise(e) for e in rl_trace.episodes(trace)]
+    assert len(summaries) == sum(r["t"] == 0 for r in rows)
+    for s in summaries:
+        if s["phase"] == "train" and s["seed"] in recorded:
+            assert abs(s["return"] - recorded[s["seed"]]) < 1e-3
+        assert set(s["moved"]) == {"gripper", "handle", "box"} and s["moved"]["handle"][1] is not None
+    assert rl_trace.main([str(trace), "--phase", "eval"]) == 0
