@@ -34,12 +34,16 @@ jumped toward the camera more than the rest of its RoI (onto an occluder passing
 over the last ``rigidity_window`` frames disagrees with the rigid motion most of its RoI shares
 (it slid onto an occluding gripper or a neighbouring object). A point lost for
 ``reseed_after`` frames is re-seeded inside the RoI's current extent — the box around its visible
-points — on pixels above the table that are close in 3D to the RoI and not next to another RoI's
-points; where there is room for only some of the lost points, those re-seed (a gripper closing on a
-peg). An RoI with fewer than ``min_visible`` points left waits to be seen again, except the tool
-RoI: a gripper moves on its own, so it is searched for in the box where it was last seen (on
-Meta-World peg-insert-side, rotated 30°, every gripper point slid onto the peg it held, and the
-gripper stayed lost for the rest of the episode).
+points — on pixels above the table that are close in 3D to the RoI, of the RoI's own colours and not
+next to another RoI's points; where there is room for only some of the lost points, those re-seed (a
+gripper closing on a peg). An RoI's own colours are those of its t = 0 mask without the outline (a thin
+handle's outline is half lid), less any colour another RoI has far more of (``colour_ownership``): else
+an occluded handle's points re-seed onto the lid behind it, and its centre goes with them. A point seen
+again after ``reseed_after`` frames lost — LK carried it meanwhile, often along the occluder — is a new
+point to its RoI's carried centre: re-anchored, not voting with its old anchor. An RoI with fewer than
+``min_visible`` points left waits to be seen again, except the tool RoI: a gripper moves on its own, so
+it is searched for in the box where it was last seen (on Meta-World peg-insert-side, rotated 30°, every
+gripper point slid onto the peg it held, and the gripper stayed lost for the rest of the episode).
 
 Fixed RoIs (``RoiSpec.fixed``: a fixture, a socket, a Meta-World task's static base): their points
 keep their t = 0 positions and their carried centre stays where it started; only their visibility
@@ -82,7 +86,7 @@ class StaleFrameError(FlowError):
     """A frame whose stamp is not later than the last processed one; it was ignored."""
 
 
-GENERATOR_VERSION = 9
+GENERATOR_VERSION = 10
 """Bumped when the generator's output changes for the same input and config, so caches of its flows
 (:mod:`flora.eval.flow_cache`) know theirs are stale. 2: the tool point; 3: its tip at t = 0 is the
 middle of the lowest surface, not its mean; 4: the tip follows the RoI's turn about the table's normal; 5: only
@@ -90,7 +94,9 @@ with ``tool_turns`` (off by default: version 3's tip); 6: each RoI's carried cen
 its RoI's rigid motion where one fits, and re-seeded points are carried back by it; 8: lost points
 re-seed where there is room for only some of them, and a wholly lost tool RoI is searched for where it
 was last seen; 9: the spec's fixed RoIs keep their t = 0 points and centre (the bump also retires flows
-cached from specs made before RoIs could be fixed)."""
+cached from specs made before RoIs could be fixed); 10: an RoI's colours are those of its mask less the outline,
+less the colours another RoI has far more of, and a point seen again after ``reseed_after`` frames lost is a
+new point to its carried centre."""
 
 
 @dataclass(frozen=True)
@@ -118,6 +124,9 @@ class FlowConfig:
     # pixels (0: off). Stops points moving from an orange peg onto a white finger, or re-seeds
     # landing on the black socket under a yellow bulb.
     min_colour_share: float = 0.05
+    # ... and a colour another RoI has far more of is that RoI's: a bin is an RoI's own only where its
+    # share of the RoI's pixels is at least this times every other RoI's share (0: off).
+    colour_ownership: float = 0.25
     # Rigidity gate: within an RoI, a point whose motion over the last ``rigidity_window`` frames
     # disagrees by more than ``rigidity_threshold`` metres with the RoI's dominant rigid motion
     # has slid onto another surface (an occluding gripper, a neighbouring object). Only applied
@@ -227,6 +236,10 @@ class _Episode:
     history: list[np.ndarray] = field(default_factory=list)  # past (N, 3) positions, NaN where unseen
     seeded_at: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     reseeded: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    # (N,) bool: points seen again in this frame after ``reseed_after`` or more frames lost. LK carried
+    # them on meanwhile, often along the occluder, so their past says nothing about the RoI's motion:
+    # like re-seeded points they are new points (re-anchored, not voting) for the carried centre and tip.
+    returned: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     tool: ToolPoint | None = None  # the tool RoI's tip, added to the flow after that RoI's points
     # The tool RoI's visible points' pixels and 3D median in the last frame it had ``min_visible`` of
     # them: where it is searched for new seeds once wholly lost.
@@ -245,6 +258,14 @@ class _Episode:
         at = self.tool_index()
         idx = np.asarray(idx, dtype=np.int64)
         return idx if at is None else idx + (idx >= at)
+
+    def renewed(self) -> np.ndarray:
+        """(N,) bool: the tracked points that are new points in this frame (re-seeded, or back after a long loss)."""
+        out = np.zeros(len(self.roi_of_point), dtype=bool)
+        out[self.reseeded] = True
+        if len(self.returned) == len(out):
+            out |= self.returned
+        return out
 
     def with_tool(self, values: np.ndarray, tool_value) -> np.ndarray:
         """A per-tracked-point array with the tool point's entry inserted where the flow has it."""
@@ -389,6 +410,7 @@ class FlowGenerator:
         uv_all, roi_idx, dense = [], [], {}
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
         colour_share = np.zeros((len(names), int(np.prod(_COLOUR_BINS))))
+        colour_fraction = np.zeros_like(colour_share)
         object_masks = {n: rois[n].mask for n in names if rois[n].mask is not None}
         for i, name in enumerate(names):
             mask = (owner == i) & above
@@ -408,13 +430,14 @@ class FlowGenerator:
                     f"{boxes[name].as_list()} (need {cfg.min_points_per_roi})"
                 )
             uv = _sample_points(gray, mask, cfg.points_per_roi, cfg.seed_quality, rng)
-            bins = _colour_bin(hsv[mask])
+            bins = _colour_bin(hsv[_inner(mask)])
             counts = np.bincount(bins, minlength=colour_share.shape[1]).astype(float)
+            colour_fraction[i] = counts / max(counts.sum(), 1.0)
             # A colour next to one the object has counts as the object's (lighting shifts colours
             # by a bin): the histogram is dilated by one hue bin each way (hue wraps around). Not in
             # saturation or value, which is what tells grey metal from a black socket.
-            counts = maximum_filter(counts.reshape(tuple(_COLOUR_BINS)), size=(3, 1, 1), mode="wrap")
-            colour_share[i] = counts.ravel() / max(counts.max(), 1.0)  # relative to the commonest colour
+            counts = _dilate_hue(counts)
+            colour_share[i] = counts / max(counts.max(), 1.0)  # relative to the commonest colour
             uv_all.append(uv)
             roi_idx.append(np.full(len(uv), i))
             # The frame anchors look at the RoI's whole object: its own pixels plus those of RoIs
@@ -433,6 +456,7 @@ class FlowGenerator:
                 region &= above
             vs, us = np.nonzero(region)
             dense[name] = lift(np.stack([us, vs], axis=1).astype(float), depth[vs, us], k)
+        colour_share = _own_colours(colour_share, colour_fraction, cfg.colour_ownership)
         frame = build_frame(self.spec.frame, plane, dense, cfg.anchor_band, cfg.min_anchor_separation)
         uv0 = np.concatenate(uv_all)
         roi_of_point = np.concatenate(roi_idx)
@@ -500,8 +524,7 @@ class FlowGenerator:
         ep.reseeded = self._reseed(ep, rgbd, rgb)
         if ep.tool is not None:
             members = ep.roi_of_point == ep.tool.roi
-            fresh = np.zeros(len(members), dtype=bool)
-            fresh[ep.reseeded] = True
+            fresh = ep.renewed()
             ep.tool.update(ep.xyz[members], ep.visible[members], fresh[members], self.config.rigidity_threshold,
                            self.config.min_visible)
         return self._flow(carry=True)
@@ -576,6 +599,7 @@ class FlowGenerator:
         ep.seen_ns[ok] = stamp_ns
         ep.uv[ok] = state.uv[ok]
         ep.visible = ok
+        ep.returned = ok & (ep.lost_for >= self.config.reseed_after)
         ep.lost_for = np.where(ok, 0, ep.lost_for + 1)
         self._remember_tool_extent(ep)
 
@@ -728,9 +752,7 @@ class FlowGenerator:
         if ep.centres is None:
             ep.centres = [CarriedCentre.start(points[a:b], visible[a:b]) for a, b in pairwise(offsets)]
             return
-        fresh = np.zeros(len(ep.roi_of_point), dtype=bool)
-        fresh[ep.reseeded] = True
-        fresh = ep.with_tool(fresh, False)
+        fresh = ep.with_tool(ep.renewed(), False)
         for name, centre, (a, b) in zip(self.spec.names, ep.centres, pairwise(offsets), strict=True):
             if centre is not None and name not in self.spec.fixed:
                 centre.update(points[a:b], visible[a:b], fresh[a:b], self.config.min_visible)
@@ -761,6 +783,39 @@ class FlowGenerator:
 # HSV histogram bins (hue, saturation, value): coarse enough for lighting to change, fine enough to
 # tell a yellow bulb from a black socket or a white finger.
 _COLOUR_BINS = np.array([12, 4, 4])
+
+
+def _inner(mask: np.ndarray, min_kept: float = 0.25) -> np.ndarray:
+    """``mask`` less its outline (one pixel) where that keeps ``min_kept`` of it: an outline pixel mixes the
+    object's colour with what is behind it, and a mask carried from the reference may be off by a pixel."""
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    return inner if inner.sum() >= min_kept * mask.sum() else mask
+
+
+def _dilate_hue(counts: np.ndarray) -> np.ndarray:
+    """A colour histogram (bins,) with each bin raised to its largest neighbour one hue bin either way."""
+    return maximum_filter(counts.reshape(tuple(_COLOUR_BINS)), size=(3, 1, 1), mode="wrap").ravel()
+
+
+def _own_colours(share: np.ndarray, fraction: np.ndarray, ownership: float) -> np.ndarray:
+    """``share`` (R, bins) without the colours another RoI owns: bin b stays RoI i's only where the fraction of
+    i's pixels in b is at least ``ownership`` times another RoI's (hue-dilated, as the gate is) fraction in b,
+    for every other RoI (0: keep all). ``fraction`` is each RoI's plain histogram over its pixels.
+
+    A small RoI's mask takes in its neighbour's colour along its outline (box_open's 168-pixel handle
+    mask had the lid's blue at 5-10 % of its commonest yellow), and the hue dilation lends it the colours
+    next to its own (the handle's yellow lent it the box's red); a gate that accepts those lets the RoI's
+    lost points re-seed onto the neighbour. With the gripper over the handle, every handle point moved
+    onto the lid within 4 frames and its centre 8 cm with them (RLPD's training episodes, session 16).
+    Where two RoIs share a colour, both keep it."""
+    if ownership <= 0 or len(share) < 2:
+        return share
+    spread = np.stack([_dilate_hue(f) for f in fraction])
+    out = share.copy()
+    for i in range(len(share)):
+        rivals = np.delete(spread, i, axis=0).max(axis=0)
+        out[i, fraction[i] < ownership * rivals] = 0.0
+    return out
 
 
 def _colour_bin(hsv: np.ndarray) -> np.ndarray:
