@@ -40,7 +40,8 @@ gripper closing on a peg). An RoI's own colours are those of its t = 0 mask with
 handle's outline is half lid), less any colour another RoI has far more of (``colour_ownership``): else
 an occluded handle's points re-seed onto the lid behind it, and its centre goes with them. A point seen
 again after ``reseed_after`` frames lost — LK carried it meanwhile, often along the occluder — is a new
-point to its RoI's carried centre: re-anchored, not voting with its old anchor. An RoI with fewer than
+point to its RoI's carried centre: re-anchored, not voting with its old anchor; and the centre holds while
+fewer than ``centre_min_voters`` of the RoI's points vote. An RoI with fewer than
 ``min_visible`` points left waits to be seen again, except the tool RoI: a gripper moves on its own, so
 it is searched for in the box where it was last seen (on Meta-World peg-insert-side, rotated 30°, every
 gripper point slid onto the peg it held, and the gripper stayed lost for the rest of the episode).
@@ -96,7 +97,7 @@ re-seed where there is room for only some of them, and a wholly lost tool RoI is
 was last seen; 9: the spec's fixed RoIs keep their t = 0 points and centre (the bump also retires flows
 cached from specs made before RoIs could be fixed); 10: an RoI's colours are those of its mask less the outline,
 less the colours another RoI has far more of, and a point seen again after ``reseed_after`` frames lost is a
-new point to its carried centre."""
+new point to its carried centre, and a carried centre moves only while a quarter of its RoI's points vote."""
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,9 @@ class FlowConfig:
     max_speed: float = 1.5  # m/s; a faster apparent jump means the point left its surface
     extent_margin: float = 0.03  # metres beyond the RoI's t=0 radius (x1.5) a point may stray
     min_visible: int = 3  # an RoI with fewer visible points is reported not visible
+    # An RoI's carried centre moves only while at least this share of its points vote (and ``min_visible``):
+    # the few left when an arm hides most of an RoI are the ones along the arm's outline, which LK drags.
+    centre_min_voters: float = 0.25
     # Occlusion gate: a point that came toward the camera this much more than the rest of its RoI
     # since it was last seen has moved onto something in front of it (metres; 0: off).
     occlusion_depth_jump: float = 0.008
@@ -755,7 +759,8 @@ class FlowGenerator:
         fresh = ep.with_tool(ep.renewed(), False)
         for name, centre, (a, b) in zip(self.spec.names, ep.centres, pairwise(offsets), strict=True):
             if centre is not None and name not in self.spec.fixed:
-                centre.update(points[a:b], visible[a:b], fresh[a:b], self.config.min_visible)
+                voters = max(self.config.min_visible, int(np.ceil(self.config.centre_min_voters * (b - a))))
+                centre.update(points[a:b], visible[a:b], fresh[a:b], voters)
 
     def _flow(self, carry: bool = False) -> MotionFlow:
         """The flow of the current frame; ``carry``: first move the carried centres by this frame

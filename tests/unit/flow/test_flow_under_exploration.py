@@ -1,12 +1,13 @@
 """The flow of an arm that moves the way an RL policy explores: no object moves, so neither may the flow.
 
-The actions are two of RLPD's training episodes on box_open (``data/box_open_exploration.json``, written
+The actions are three of RLPD's training episodes on box_open (``data/box_open_exploration.json``, written
 from ``bench/rl_sim.py --trace``): the arm sweeps over and in front of the handle, never touching it.
 With generator version 9 the handle's points re-seeded onto the lid and the box behind it (colours the
 handle's mask had taken in along its outline, or borrowed by the hue tolerance) and its carried centre
 moved 14 and 10 cm — a handle "pulled" that far is most of box_open's learned potential, and RLPD
-learned to wave the arm there instead of opening the lid. Real sim, real generator, the learner's
-action scaling and the bridge's safety filter, as in the lockstep graph.
+learned to wave the arm there instead of opening the lid. In the third, the arm hid all but 5 of the
+handle's 32 points for a frame, and those 5, along the arm's outline, moved its centre 3.8 cm. Real sim,
+real generator, the learner's action scaling and the bridge's safety filter, as in the lockstep graph.
 """
 
 from __future__ import annotations
