@@ -18,48 +18,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flora.flow.generator import FlowConfig, FlowGenerator, _own_colours
+from flora.flow.generator import _own_colours
 from flora.flow.sim_support import reference_spec_from_sim
+from flora.rl.episode_replay import replay_episode
 
 pytestmark = pytest.mark.slow
 DATA = Path(__file__).parent / "data" / "box_open_exploration.json"
-STEP_NS = 100_000_000
 TOLERANCE_M = 0.03  # the flow's own tracking error is 0.5-1.5 cm (bench/flow_accuracy.py)
-
-
-def replay(episode: dict, spec, image_size: int) -> tuple[list[np.ndarray | None], list[np.ndarray]]:
-    """(the handle's carried centre per frame, its true position per frame)."""
-    from flora.rl.actions import ROTATION_SCALE, TRANSLATION_SCALE, to_physical
-    from flora.robot.safety import BridgeLimits, SafetyFilter
-    from flora.robot.sim_driver import SimArmDriver
-    from flora.sim import make_env
-
-    env = make_env("box_open", "default", image_size=image_size)
-    try:
-        driver, bridge = SimArmDriver(env), SafetyFilter(BridgeLimits())
-        step = driver.reset(seed=episode["seed"])
-        generator = FlowGenerator(spec, FlowConfig())
-        flow = generator.start(step.obs["rgb"], step.obs["depth"], env.camera_intrinsics(), STEP_NS)
-        centres, truth = [flow.centre("handle")], [step.info["ground_truth"]["keypoints"]["handle"]]
-        for t, action in enumerate(episode["actions"], start=1):
-            delta, gripper = to_physical(np.asarray(action), TRANSLATION_SCALE, ROTATION_SCALE, False)
-            command = bridge.act(delta, gripper, driver.measured(), now=t * STEP_NS / 1e9, rate_limited=False)
-            driver.set_gripper(command.gripper)
-            driver.set_target(command.target.position, command.target.quaternion)
-            step = driver.step()
-            flow = generator.step(step.obs["rgb"], step.obs["depth"], (t + 1) * STEP_NS)
-            centres.append(flow.centre("handle"))
-            truth.append(step.info["ground_truth"]["keypoints"]["handle"])
-        return centres, truth
-    finally:
-        env.close()
 
 
 def test_an_arm_sweeping_past_the_handle_does_not_move_it_in_the_flow() -> None:
     doc = json.loads(DATA.read_text())
     spec = reference_spec_from_sim(doc["task"], doc["image_size"])
     for episode in doc["episodes"]:
-        centres, truth = replay(episode, spec, doc["image_size"])
+        replayed = replay_episode(doc["task"], doc["variant"], episode["seed"], episode["actions"], spec,
+                                  image_size=doc["image_size"])
+        centres = [f.centre("handle") for f in replayed.flows]
+        truth = [k["handle"] for k in replayed.keypoints]
         true_move = max(float(np.linalg.norm(p - truth[0])) for p in truth)
         assert true_move < 0.01, f"episode {episode['seed']}: the handle itself moved {true_move:.3f} m"
         flow_move = max(float(np.linalg.norm(c - centres[0])) for c in centres if c is not None)
