@@ -43,7 +43,10 @@ classical relocator cannot find an object that looks different from the referenc
 same artifact. A run whose flow cannot start on 20 episodes in a row stops and says why.
 
 Run: ``MUJOCO_GL=egl nice -n 5 .venv/bin/python bench/rl_sim.py --task box_open --env-steps 12000``
-(writes ``bench/results/rl_sim_<task>_<variant>.json`` and a PNG next to it).
+(writes ``bench/results/rl_sim_<task>_<variant>.json`` and a PNG next to it). ``--trace T.jsonl`` also writes
+every frame — the action, the potential, stage, milestone and reward, the RoIs' carried centres, the sim's
+true progress and keypoints — for ``bench/rl_trace.py`` (was the reward earned?) and
+``bench/flow_under_exploration.py`` (replays the episodes: did the flow move what the sim did not?).
 """
 
 from __future__ import annotations
