@@ -229,7 +229,7 @@ class LockstepSim:
         row = {"phase": self.phase, "seed": self.episode_seed, "t": self.generator.step_index,
                "reward": round(reward, 5), "success": bool(step.info["success"]),
                **{k: round(float(v), 5) if isinstance(v, float) else v for k, v in self.reward.last.items()},
-               "action": None if action is None else [round(float(a), 6) for a in action],
+               "action": None if action is None else [float(a) for a in action],  # unrounded: replays repeat it
                "gt_progress": round(float(truth["progress"]), 4), "gt_stage": int(truth["stage_now"]),
                "centres": centres, "visible": visible,
                "keypoints": {k: [round(float(v), 4) for v in np.ravel(x)] for k, x in truth["keypoints"].items()}}

@@ -207,6 +207,15 @@ class ControllerLimits:
     # (or at a joint limit) and keeps the target from winding up beyond reach.
     max_lead: float = 0.05
     max_rotation_lead: float = 0.5  # radians
+    # The Panda's joint speed limits (rad/s; its datasheet) over one 10 Hz control step: how far the
+    # IK may move a joint set-point per step (see CartesianController).
+    max_joint_step: tuple[float, ...] = (0.2175, 0.2175, 0.2175, 0.2175, 0.261, 0.261, 0.261)
+
+
+# A set-point's hand may move this many times the target's per-step limit (the target can lead the
+# hand, so a hand that lags catches up), halving the joint step at most this many times to get there.
+_HAND_STEP_SLACK = 2.0
+_HAND_STEP_HALVINGS = 4
 
 
 @dataclass
@@ -214,7 +223,14 @@ class CartesianController:
     """Damped-least-squares IK from a Cartesian TCP target to the arm's joint servo set-points.
 
     The IK runs on a private ``MjData`` (kinematics only), seeded with the previous solution so
-    the null-space posture does not jump between control steps.
+    the null-space posture does not jump between control steps. Each set-point moves at most the
+    Panda's joint speed limits allow in a control step (``ControllerLimits.max_joint_step``), and
+    near a singularity — the elbow straight at the edge of the arm's reach — the joint step is
+    shortened until the set-point's hand moves no more than twice the target's per-step limit. A
+    target past the arm's reach used to swing joints across their range in one step (5.8 rad),
+    flinging the hand 20 cm a frame and out of the workspace; now the hand stops short of it, as
+    the real arm's controller would. (Motion there stays sensitive to tiny differences in the
+    commands: the arm is at a singularity.)
     """
 
     model: mujoco.MjModel
@@ -286,7 +302,16 @@ class CartesianController:
                 target_rot = _rotvec_to_mat(lead * (lim.max_rotation_lead / angle)) @ actual
             self.target_rot = target_rot
         self.finger_target = float(np.clip(finger_target, 0.0, MAX_FINGER))
-        self.q_des = self._ik(self.target_pos, self.target_rot, self.q_des, self.iterations)
+        solved = self._ik(self.target_pos, self.target_rot, self.q_des, self.iterations)
+        step = np.clip(solved - self.q_des, -np.asarray(lim.max_joint_step), np.asarray(lim.max_joint_step))
+        # Near a singularity (the elbow straight at the edge of reach) a small joint step swings the
+        # hand far: shorten the step until the set-point's hand moves no more than the target may.
+        start = self._fk(self.q_des)
+        for _ in range(_HAND_STEP_HALVINGS):
+            if np.linalg.norm(self._fk(self.q_des + step) - start) <= _HAND_STEP_SLACK * lim.max_translation:
+                break
+            step = step * 0.5
+        self.q_des = self.q_des + step
         self.apply(data)
 
     def apply(self, data: mujoco.MjData) -> None:
@@ -304,6 +329,12 @@ class CartesianController:
         return float(data.qpos[self.finger_qpos_idx].sum())
 
     # --- IK -------------------------------------------------------------------------------------
+    def _fk(self, q: np.ndarray) -> np.ndarray:
+        """TCP position of arm joints ``q`` (on the private kinematics data)."""
+        self._scratch.qpos[self.qpos_idx] = q
+        mujoco.mj_kinematics(self.model, self._scratch)
+        return self._scratch.site_xpos[self._site].copy()
+
     def _ik(self, pos: np.ndarray, rot: np.ndarray, q0: np.ndarray, iterations: int) -> np.ndarray:
         m, d = self.model, self._scratch
         q = q0.copy()

@@ -83,3 +83,27 @@ def test_gripper_command_sets_the_finger_opening(env):
     for _ in range(8):
         obs, *_ = env.step(np.array([0.0] * 6 + [-1.0]))
     assert obs["gripper_width"][0] == pytest.approx(0.08, abs=0.002)
+
+
+@pytest.mark.parametrize("direction", [(1.0, 0.0, 0.0), (1.0, -1.0, 0.0), (0.9, -0.4, 1.0)])
+def test_pushing_past_the_arms_reach_moves_the_hand_boundedly_and_keeps_it_in_the_workspace(direction):
+    # An exploring policy drives the target past what the arm can reach; the elbow then straightens
+    # and the IK used to swing joints across their whole range in one step (5.8 rad), flinging the
+    # hand 20 cm a frame and out of the workspace (RLPD on box_open, session 16).
+    env = make_env("box_open", config=SimConfig(render_rgb=False, render_depth=False))
+    try:
+        limits = env.config.limits
+        obs, _ = env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        previous_pos, previous_q = obs["ee_pos"].copy(), env.controller.q_des.copy()
+        for _ in range(80):
+            action = np.clip(np.concatenate([direction + rng.normal(0.0, 0.3, 3), [-1.0]]), -1.0, 1.0)
+            obs, *_ = env.step(action)
+            q = env.controller.q_des
+            assert np.all(np.abs(q - previous_q) <= np.asarray(limits.max_joint_step) + 1e-9)
+            assert np.linalg.norm(obs["ee_pos"] - previous_pos) < 0.1
+            assert np.all(obs["ee_pos"] > np.asarray(limits.workspace_low) - 0.03)
+            assert np.all(obs["ee_pos"] < np.asarray(limits.workspace_high) + 0.03)
+            previous_pos, previous_q = obs["ee_pos"].copy(), q.copy()
+    finally:
+        env.close()
