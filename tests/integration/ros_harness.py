@@ -27,6 +27,7 @@ class TestParticipant:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.received: dict[str, list[Any]] = {}
+        self.recorders: dict[str, Any] = {}
         self.launchers: list[GraphLauncher] = []
 
     def watch(self, launcher: GraphLauncher) -> GraphLauncher:
@@ -36,8 +37,13 @@ class TestParticipant:
 
     def record(self, msg_type: type, topic: str) -> list[Any]:
         messages = self.received.setdefault(topic, [])
-        self.node.create_subscription(msg_type, topic, messages.append, RELIABLE)
+        self.recorders[topic] = self.node.create_subscription(msg_type, topic, messages.append, RELIABLE)
         return messages
+
+    def recording_from(self, topic: str) -> int:
+        """How many publishers a recorded topic's subscription is matched with: a message a node sends before
+        the match is lost to the recording (seen under load, when discovery lags the node's start)."""
+        return self.recorders[topic].get_publisher_count()
 
     def publisher(self, msg_type: type, topic: str, qos: QoSProfile = RELIABLE):
         return self.node.create_publisher(msg_type, topic, qos)

@@ -155,7 +155,8 @@ def test_camera_clock_answers_each_image_for_demonstrations(tmp_path: Path, ros_
         events = participant.event_publisher()
         operator = participant.publisher(Bool, "/flora/operator/success")
         participant.spin_until(lambda: images.get_subscription_count() >= 1 and events.get_subscription_count() >= 1
-                               and operator.get_subscription_count() >= 1, 60, "the success node")
+                               and operator.get_subscription_count() >= 1
+                               and participant.recording_from("/flora/success") >= 1, 60, "the success node")
         participant.spin_for(0.3)
         rgb = np.zeros((8, 8, 3), np.uint8)
 
@@ -208,8 +209,9 @@ def test_a_start_sent_before_the_node_started_still_reaches_it(tmp_path: Path, r
     try:
         signals = participant.record(SuccessSignal, "/flora/success")
         images = participant.publisher(Image, "/camera/camera/color/image_raw")
-        participant.spin_until(lambda: images.get_subscription_count() >= 1 and events.get_subscription_count() >= 1,
-                               60, "the success node")
+        # The signal of the first image is the one asserted on, and a repeated image gets none: be matched first.
+        participant.spin_until(lambda: images.get_subscription_count() >= 1 and events.get_subscription_count() >= 1
+                               and participant.recording_from("/flora/success") >= 1, 60, "the success node")
         msg = convert.to_ros("sensor_msgs/msg/Image", sensors.rgb_image_fields(np.zeros((8, 8, 3), np.uint8),
                                                                                start + STEP_NS, "camera"))
         for _ in range(40):  # best-effort images: send again until answered
