@@ -209,16 +209,17 @@ def test_a_start_sent_before_the_node_started_still_reaches_it(tmp_path: Path, r
     try:
         signals = participant.record(SuccessSignal, "/flora/success")
         images = participant.publisher(Image, "/camera/camera/color/image_raw")
-        # The signal of the first image is the one asserted on, and a repeated image gets none: be matched first.
         participant.spin_until(lambda: images.get_subscription_count() >= 1 and events.get_subscription_count() >= 1
                                and participant.recording_from("/flora/success") >= 1, 60, "the success node")
-        msg = convert.to_ros("sensor_msgs/msg/Image", sensors.rgb_image_fields(np.zeros((8, 8, 3), np.uint8),
-                                                                               start + STEP_NS, "camera"))
-        for _ in range(40):  # best-effort images: send again until answered
-            images.publish(msg)
+        # The START's history and the images come on different topics, in no guaranteed order: a frame that
+        # arrives first is episode 1's. Send new frames until one is episode 4's; that one must be its step 0.
+        for k in range(1, 41):
+            images.publish(convert.to_ros("sensor_msgs/msg/Image", sensors.rgb_image_fields(
+                np.zeros((8, 8, 3), np.uint8), start + k * STEP_NS, "camera")))
             participant.spin_for(0.5)
-            if signals:
+            if any(s.episode == 4 for s in signals):
                 break
-        assert [(s.episode, s.step) for s in signals[:1]] == [(4, 0)]
+        heard = [(s.episode, s.step) for s in signals if s.episode == 4]
+        assert heard[:1] == [(4, 0)], [(s.episode, s.step) for s in signals]
     finally:
         launcher.stop()
