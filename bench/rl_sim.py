@@ -73,10 +73,11 @@ from flora.flow.motion_flow import MotionFlow
 from flora.flow.relocate import RelocationError
 from flora.flow.roi import RoiSpec
 from flora.learning.success_classifier import SuccessClassifier
-from flora.rl.actions import ROTATION_SCALE, TRANSLATION_SCALE, to_physical
+from flora.rl.actions import ROTATION_SCALE, TRANSLATION_SCALE
 from flora.rl.config import RLPDConfig
 from flora.rl.demo_bags import DemoRecord, read_demo_bags
 from flora.rl.demos import DemoEpisode, demo_buffer
+from flora.rl.episode_replay import step_arm
 from flora.rl.learner import RLPDLearner
 from flora.rl.observation import FEATURES_PER_ROI
 from flora.rl.transitions import Observation, Transition, TransitionAssembler
@@ -273,13 +274,9 @@ class LockstepSim:
         """Act on the current observation; the transition it closes (``self.obs`` is None once it ended)."""
         assert self.obs is not None, "reset() first"
         self.assembler.act(self.obs.stamp_ns, action)
-        delta, gripper = to_physical(action, self.translation_scale, self.rotation_scale, self.rotation)
         t0 = time.perf_counter()
-        command = self.bridge.act(delta, gripper, self.driver.measured(), now=self.clock_ns / NS_PER_S,
-                                  rate_limited=False)
-        self.driver.set_gripper(command.gripper)
-        self.driver.set_target(command.target.position, command.target.quaternion)
-        step = self.driver.step()
+        step = step_arm(self.driver, self.bridge, action, self.clock_ns / NS_PER_S, self.translation_scale,
+                        self.rotation_scale)
         self.clock_ns += self.step_ns
         t1 = time.perf_counter()
         flow = self.generator.step(step.obs["rgb"], step.obs["depth"], self.clock_ns)

@@ -28,6 +28,19 @@ class ReplayedEpisode:
     success: bool
 
 
+def step_arm(driver, bridge, action: Sequence[float] | np.ndarray, now_s: float,
+             translation_scale: float = TRANSLATION_SCALE, rotation_scale: float = ROTATION_SCALE):
+    """One learner action ([-1, 1]) through the bridge's safety filter into the sim arm's driver, and one
+    control step (lockstep: no rate limit). ``bench/rl_sim.py`` and :func:`replay_episode` both act this way,
+    so a replay moves the arm as the run did."""
+    delta, gripper = to_physical(np.asarray(action, float), translation_scale, rotation_scale,
+                                 bool(driver.env.rotation))
+    command = bridge.act(delta, gripper, driver.measured(), now=now_s, rate_limited=False)
+    driver.set_gripper(command.gripper)
+    driver.set_target(command.target.position, command.target.quaternion)
+    return driver.step()
+
+
 def replay_episode(task: str, variant: str, seed: int, actions: Sequence[Sequence[float]], spec: RoiSpec,
                    config: FlowConfig | None = None, image_size: int = 224) -> ReplayedEpisode:
     """The flows and true keypoints of ``actions`` from the sim's ``seed``; stops early on success."""
@@ -38,7 +51,6 @@ def replay_episode(task: str, variant: str, seed: int, actions: Sequence[Sequenc
     env = make_env(task, variant, image_size=image_size)
     try:
         driver, bridge = SimArmDriver(env), SafetyFilter(BridgeLimits())
-        rotation = bool(env.rotation)
         step = driver.reset(seed=seed)
         generator = FlowGenerator(spec, config or FlowConfig())
         flows = [generator.start(step.obs["rgb"], step.obs["depth"], env.camera_intrinsics(), STEP_NS)]
@@ -47,11 +59,7 @@ def replay_episode(task: str, variant: str, seed: int, actions: Sequence[Sequenc
         for t, action in enumerate(actions, start=1):
             if success:
                 break
-            delta, gripper = to_physical(np.asarray(action, float), TRANSLATION_SCALE, ROTATION_SCALE, rotation)
-            command = bridge.act(delta, gripper, driver.measured(), now=t * STEP_NS / 1e9, rate_limited=False)
-            driver.set_gripper(command.gripper)
-            driver.set_target(command.target.position, command.target.quaternion)
-            step = driver.step()
+            step = step_arm(driver, bridge, action, now_s=t * STEP_NS / 1e9)
             flows.append(generator.step(step.obs["rgb"], step.obs["depth"], (t + 1) * STEP_NS))
             keypoints.append(step.info["ground_truth"]["keypoints"])
             success = bool(step.info["success"])
