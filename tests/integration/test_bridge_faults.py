@@ -188,11 +188,6 @@ def test_go_home_returns_through_the_safety_filter(tmp_path: Path, ros_env: dict
         launcher.stop()
 
 
-# The stuck attempt waits this out; the following one travels ~9 cm home at the bridge's speed limit in it
-# (2 s left it 2.9 cm short on a loaded 2-core machine).
-HOME_TIMEOUT_S = 6.0
-
-
 def test_franka_ros2_profile_against_a_driver_peer(tmp_path: Path, ros_env: dict, participant) -> None:
     """The test plays franka_ros2: state broadcaster pose + /joint_states out, equilibrium pose in."""
     from geometry_msgs.msg import PoseStamped
@@ -222,7 +217,7 @@ def test_franka_ros2_profile_against_a_driver_peer(tmp_path: Path, ros_env: dict
     # A watchdog hold between our paced actions would command a measured pose that lags the peer.
     bridge = {"name": "franka_bridge", "module": "flora_nodes.franka_bridge",
               "parameters": {"profile": "franka_ros2", "gripper": "none", "clock_mode": "realtime",
-                             "home.timeout_s": HOME_TIMEOUT_S, "limits.watchdog_timeout_s": 5.0}}
+                             "home.timeout_s": 2.0, "limits.watchdog_timeout_s": 5.0}}
     launcher = participant.watch(launch([bridge], tmp_path / "logs", ros_env))
     try:
         arm = Arm(participant)
@@ -263,7 +258,7 @@ def test_franka_ros2_profile_against_a_driver_peer(tmp_path: Path, ros_env: dict
 
         driver["stuck"] = True
         reply = participant.call(Trigger, "/flora/bridge/go_home", Trigger.Request(), timeout_s=30)
-        assert not reply.success and f"timed out after {HOME_TIMEOUT_S} s" in reply.message, reply.message
+        assert not reply.success and "timed out after 2.0 s" in reply.message, reply.message
         # The stuck arm ignores that attempt's targets; any still queued here are followed after un-sticking,
         # before the second attempt's (one publisher: delivered in order).
         participant.spin_for(0.5)
