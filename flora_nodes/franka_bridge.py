@@ -26,7 +26,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -80,7 +81,7 @@ class FrankaBridgeNode(Node):
         self.realtime = self.cfg.clock_mode == "realtime"
         self.filter = SafetyFilter(self.cfg.limits)
         self.estop = EstopLatch()
-        self.lock = threading.RLock()  # the go_home service runs in its own thread
+        self.lock = threading.RLock()  # the go_home service runs in its own thread (see _start_go_home_service)
         self.measured: Pose | None = None
         self.measured_stamp_ns = 0
         self.measured_count = 0
@@ -116,10 +117,10 @@ class FrankaBridgeNode(Node):
         self.create_subscription(Action, f.action, self.on_action, qos)
         self.create_subscription(Bool, f.estop, self.on_estop, qos)
         self.create_service(Trigger, f.estop_clear, self.on_estop_clear)
-        self.create_service(Trigger, f.go_home, self.on_go_home, callback_group=MutuallyExclusiveCallbackGroup())
         self.create_timer(self.cfg.watchdog_period_s, self.on_watchdog)
         self.create_timer(self.cfg.status_period_s, lambda: self.publish_status(force=True))
         self.publish_status(force=True)
+        self._start_go_home_service(Trigger, f.go_home)
         self.get_logger().info(
             f"profile {self.cfg.profile}, gripper {self.gripper_mode}: {f.action} → {d.equilibrium_pose} "
             f"({self.cfg.clock_mode}); workspace {tuple(self.cfg.limits.low)}–{self.cfg.limits.workspace_high} m, "
@@ -262,6 +263,26 @@ class FrankaBridgeNode(Node):
         return response
 
     # --- going home ------------------------------------------------------------------------------
+    def _start_go_home_service(self, srv_type, name: str) -> None:
+        """Serve go_home on a node of its own, spun by its own executor thread.
+
+        The service blocks until the arm is home, while the pose feedback keeps arriving. In one
+        MultiThreadedExecutor that blocking call starved it: with a worker held by go_home, a callback
+        queued behind the busy other worker is re-yielded and re-submitted by the executor in a loop
+        (rclpy re-polls tasks that have not started), which spun at 100 % CPU and left the feedback
+        callbacks seconds late — homing stalled short of home. Separate executors never share a queue.
+        """
+        self._go_home_node = rclpy.create_node(f"{self.get_name()}_go_home", context=self.context,
+                                               use_global_arguments=False, start_parameter_services=False)
+        self._go_home_node.create_service(srv_type, name, self.on_go_home)
+        self._go_home_executor = SingleThreadedExecutor(context=self.context)
+        self._go_home_executor.add_node(self._go_home_node)
+        threading.Thread(target=self._go_home_executor.spin, name="go_home", daemon=True).start()
+
+    def close(self) -> None:
+        self._go_home_executor.shutdown(timeout_sec=1.0)
+        self._go_home_node.destroy_node()
+
     def on_go_home(self, request, response):
         with self.lock:
             problem = ("e-stop latched" if self.estop.latched else "no measured pose from the driver yet"
@@ -346,7 +367,7 @@ class FrankaBridgeNode(Node):
 
 
 def main() -> int:
-    return run_node(FrankaBridgeNode, threads=2)
+    return run_node(FrankaBridgeNode)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -80,17 +80,14 @@ def declare_dataclass_parameters(node: Node, cls: type[T], prefix: str = "", **o
     return cls(**values)
 
 
-def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None, threads: int = 1) -> int:
-    """Init rclpy, spin the node until Ctrl-C or SIGTERM, shut down cleanly; exit code 0 on a normal stop.
-
-    ``threads > 1`` spins a MultiThreadedExecutor, for a node whose service waits on its own subscriptions.
-    """
+def run_node(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Init rclpy, spin the node until Ctrl-C or SIGTERM, shut down cleanly; exit code 0 on a normal stop."""
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     rclpy.init(args=list(sys.argv if args is None else args))
     node = None
     try:
         node = make_node()
-        rclpy.spin(node, executor=MultiThreadedExecutor(threads) if threads > 1 else None)
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
