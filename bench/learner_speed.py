@@ -5,8 +5,8 @@
 What is measured (shapes as in NOTES.md: LayerNorm MLPs 256×256, obs 32, act 4, batch 256, 10 critics):
 
 - ``critic updates/s``: one critic update = next action from the actor, TD target from the min over
-  a random 2 of the 10 target critics, one gradient step of all 10 critics (fused Adam), Polyak
-  target update. This is the unit the UTD ratio counts.
+  a random ``critic_subset`` (3; RLPD's 2 until session 18) of the 10 target critics, one gradient step
+  of all 10 critics (fused Adam), Polyak target update. This is the unit the UTD ratio counts.
 - ``actor ms``: one actor + temperature update (through all 10 critics, frozen).
 - ``SAC updates/s``: critic + actor + temperature, i.e. one UTD=1 update (the unit of the
   ~15–17/s measured for a plain torch loop and for SERL's JAX learner on these cores).
@@ -21,7 +21,7 @@ What is measured (shapes as in NOTES.md: LayerNorm MLPs 256×256, obs 32, act 4,
 
 The baseline (:class:`LoopLearner`) is an honest straightforward implementation: 10 separate
 ``nn.Sequential`` critics, each with its own forward and backward, the target subset looped over
-two target critics, one fused Adam for all critic parameters (the same optimiser as the ensemble,
+critic by critic, one fused Adam for all critic parameters (the same optimiser as the ensemble,
 so only the network layout differs). The actor is the same module in both.
 
 The machine may be shared with other processes: the two implementations are measured alternately
@@ -147,7 +147,8 @@ def _measure(learner: RLPDAgent | LoopLearner, minibatch: dict[str, torch.Tensor
 
 
 def run(args: argparse.Namespace) -> dict:
-    config = RLPDConfig(num_critics=args.critics, batch_size=args.batch_size, device="cpu")
+    subset = min(RLPDConfig.critic_subset, args.critics)
+    config = RLPDConfig(num_critics=args.critics, critic_subset=subset, batch_size=args.batch_size, device="cpu")
     apply_threads(args.threads[0], 1)
     gen = torch.Generator().manual_seed(0)
     b, o, a = args.batch_size, args.obs_dim, args.act_dim

@@ -674,7 +674,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise RuntimeError("the success classifier declares success on the first frame of every demo")
     print(f"rl_sim: {args.task}/{args.variant}, artifact {artifact_path}, {len(records)} demos "
           f"({sum(len(r.actions) for r in records)} transitions), UTD {config.utd_ratio}, batch {config.batch_size}, "
-          f"{config.num_critics} critics, rewards {', '.join(args.rewards)}", flush=True)
+          f"{config.num_critics} critics (TD target: min of {config.critic_subset}), "
+          f"rewards {', '.join(args.rewards)}", flush=True)
     if args.roi_reference == "variant" and args.variant != "default":
         roi_path = cached_roi_spec(args.task, args.variant, cache)
     roi_spec = RoiSpec.load(roi_path)

@@ -24,14 +24,21 @@ CPU_CRITIC_GROUP_SIZE = 2
 
 @dataclass(frozen=True)
 class RLPDConfig:
-    """Hyper-parameters of RLPD: SAC + LayerNorm critic ensemble + high UTD + symmetric sampling."""
+    """Hyper-parameters of RLPD: SAC + LayerNorm critic ensemble + high UTD + symmetric sampling (FLORA departs from
+    RLPD's values in init_temperature and critic_subset, each by measurement)."""
 
     hidden_dims: tuple[int, ...] = (256, 256)
     """Widths of the hidden layers of the actor and of every critic (RLPD: (256, 256))."""
     num_critics: int = 10
     """Number E of critics in the ensemble (RLPD: 10)."""
-    critic_subset: int = 2
-    """Size of the random subset of target critics whose min forms the TD target (RLPD: 2; must be <= num_critics)."""
+    critic_subset: int = 3
+    """Size of the random subset of target critics whose min forms the TD target (must be <= num_critics). RLPD uses
+    2; FLORA 3, a little more pessimism. Measured (bench/rl_sim.py, box_open, FLORA reward, 12k env steps, UTD 2,
+    session 18): with 2, RL seed 3 collapsed between 8k and 10k env steps (15/20 → 0/20) — its policy drove the hand
+    into the workspace's far bottom corner, past the box, where the bridge clips every action and nothing moves,
+    while the critics' mean Q stayed at a success's return (2.33): an over-estimate the zero rewards there correct
+    only at γ per target update; with 3 the same run held 20/20 from 6k on (final mean Q 1.57), RL seeds 0 / 1 / 2
+    ended at 20 / 20 / 20 of 20 (17 / 19 / 19 with 2) and the sparse reward at 20/20 as with 2."""
     utd_ratio: int = 2
     """Critic updates per environment step (update-to-data ratio; RLPD uses 20 on GPUs). On one of these CPU cores a
     critic update takes ~21–25 ms and the actor update ~15 ms (bench/learner_speed.py, shared machine), so a 10 Hz

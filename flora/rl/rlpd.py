@@ -10,7 +10,7 @@ order (RLPD's ``SACLearner.update``)::
     for i in range(utd_ratio):                       # critic-only steps (SERL: networks_to_update={"critic"})
         minibatch_i = rows [i·B, (i+1)·B)
         a', log π(a'|s') ~ π(·|s')                    # current actor
-        subset = random k of the E target critics     # k = critic_subset (2)
+        subset = random k of the E target critics     # k = critic_subset (RLPD 2, FLORA 3)
         y = r + γ (1 − terminated) min_{e∈subset} Q'_e(s', a')      [− γ(1−terminated) α log π(a'|s') if backup_entropy]
         L_Q = mean_{e, batch} (Q_e(s, a) − y)²         # every member regresses on the same y
         Adam step on the critics; Polyak θ' ← (1 − τ) θ' + τ θ

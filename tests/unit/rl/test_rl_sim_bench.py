@@ -83,7 +83,7 @@ def test_a_tiny_run_trains_and_evaluates(setup: dict, kind: str) -> None:
     bench = setup["bench"]
     args = argparse.Namespace(task="box_open", variant="default", env_steps=40, eval_every=20, eval_episodes=2,
                               curve_episodes=1, seed=0, image_size=224, max_episode_steps=15, quiet=True)
-    config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, batch_size=16, learning_starts=8, seed=0)
+    config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, critic_subset=2, batch_size=16, learning_starts=8, seed=0)
     result = bench.train(kind, setup["records"], setup["artifact"], RoiSpec.load(setup["roi"]), args, config)
     assert result.final["env_steps"] == 40 and result.final["episodes"] + len(result.final["skipped_seeds"]) == 2
     assert result.critic_updates == 2 * (40 - 8 + 1) and result.actor_updates == 40 - 8 + 1  # UTD 2 from step 8
@@ -139,7 +139,7 @@ def test_a_run_whose_flow_never_starts_stops_and_says_why(setup: dict, monkeypat
     unlike = dataclasses.replace(spec, reference_image=255 - np.asarray(spec.reference_image))
     args = argparse.Namespace(task="box_open", variant="default", env_steps=10, eval_every=0, eval_episodes=1,
                               curve_episodes=1, seed=0, image_size=224, max_episode_steps=5, quiet=True)
-    config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, batch_size=16, learning_starts=8, seed=0)
+    config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, critic_subset=2, batch_size=16, learning_starts=8, seed=0)
     with pytest.raises(RuntimeError, match=r"could not start on 2 episodes in a row .*RelocationError"):
         bench.train("sparse", setup["records"], setup["artifact"], unlike, args, config)
 
@@ -160,7 +160,7 @@ def test_with_a_success_classifier_the_demos_end_where_it_declares(setup: dict) 
     # A tiny run whose R comes from the classifier's score of each rendered frame.
     args = argparse.Namespace(task="box_open", variant="default", env_steps=20, eval_every=0, eval_episodes=1,
                               curve_episodes=1, seed=0, image_size=224, max_episode_steps=10, quiet=True)
-    config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, batch_size=16, learning_starts=8, seed=0)
+    config = RLPDConfig(hidden_dims=(32, 32), num_critics=2, critic_subset=2, batch_size=16, learning_starts=8, seed=0)
     result = bench.train("sparse", [classified], setup["artifact"], RoiSpec.load(setup["roi"]), args, config,
                          classifier=model)
     assert result.final["env_steps"] == 20
