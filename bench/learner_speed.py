@@ -147,7 +147,7 @@ def _measure(learner: RLPDAgent | LoopLearner, minibatch: dict[str, torch.Tensor
 
 
 def run(args: argparse.Namespace) -> dict:
-    subset = min(RLPDConfig.critic_subset, args.critics)
+    subset = min(RLPDConfig.critic_subset, args.critics) if args.critic_subset is None else args.critic_subset
     config = RLPDConfig(num_critics=args.critics, critic_subset=subset, batch_size=args.batch_size, device="cpu")
     apply_threads(args.threads[0], 1)
     gen = torch.Generator().manual_seed(0)
@@ -191,7 +191,8 @@ def run(args: argparse.Namespace) -> dict:
             cases.append(case)
     return {
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-        "shapes": {"batch": b, "obs_dim": o, "act_dim": a, "hidden": list(config.hidden_dims), "critics": args.critics},
+        "shapes": {"batch": b, "obs_dim": o, "act_dim": a, "hidden": list(config.hidden_dims), "critics": args.critics,
+                   "critic_subset": config.critic_subset},
         "machine": {
             "cpu": _cpu_model(),
             "cores": os.cpu_count(),
@@ -252,6 +253,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--critics", type=int, default=10)
+    parser.add_argument("--critic-subset", type=int, default=None,
+                        help="target critics in the TD target's min (default: RLPDConfig's, at most --critics)")
     parser.add_argument("--obs-dim", type=int, default=32)
     parser.add_argument("--act-dim", type=int, default=4)
     parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
