@@ -272,6 +272,8 @@ class FrankaBridgeNode(Node):
         (rclpy re-polls tasks that have not started), which spun at 100 % CPU and left the feedback
         callbacks seconds late — homing stalled short of home. Separate executors never share a queue.
         """
+        # No global arguments: the launcher's ``__node`` remap would give it the bridge's name too; the
+        # service's name comes from the parameters (flora.go_home).
         self._go_home_node = rclpy.create_node(f"{self.get_name()}_go_home", context=self.context,
                                                use_global_arguments=False, start_parameter_services=False)
         self._go_home_node.create_service(srv_type, name, self.on_go_home)
