@@ -19,7 +19,10 @@ stays continuous, is written to an MCAP bag at 30 Hz and replayed in real time b
 processes over DDS. The latency of a frame is from the moment its last part (camera_info, sent
 after colour and depth) reaches a subscriber in this process to the moment its FlowState does —
 what the camera, roi and tracker hops add on top of the driver's own transport; "dropped" counts
-played frames without a FlowState. The in-process ``generator`` rows are the baseline.
+played frames without a FlowState. The first frame waits for relocation and the generator's start
+(0.5-1 s here) and the frames behind it queue; "steady" is from the first frame back within one
+camera period (the backlog drained; ``backlog_frames`` says when), and ``latency_ms`` has every
+frame. The in-process ``generator`` rows are the baseline.
 
 The target (issue): p99 <= 10 ms at 640x480 with 128 points. The machine has 2 cores
 shared with other jobs; OpenCV's thread count is printed and can be set with ``--cv-threads``.
@@ -243,18 +246,23 @@ def end_to_end(label: str, frames: list[RgbdFrame], k: CameraIntrinsics, spec, n
     import re
 
     reports = re.findall(r"frames: (\d+) forwarded", (workdir / f"logs_{label}" / "camera.log").read_text())
-    latency = [flowed[s] - ready[s] for s in stamps if s in flowed and s in ready]
+    per_frame = [flowed[s] - ready[s] if s in flowed and s in ready else None for s in stamps]
+    latency = [dt for dt in per_frame if dt is not None]
     row: dict[str, Any] = {"resolution": label, "stage": "e2e bag→camera→roi→tracker", "frames": len(stamps),
                            "frames_seen": sum(s in ready for s in stamps),
                            "camera_forwarded": int(reports[-1]) if reports else None,
                            "dropped": sum(s not in flowed for s in stamps), "rate_hz": E2E_HZ}
     if latency:
         row.update(stats(latency))
-    # The episode's first frame costs a relocation and a start (hundreds of ms): the backlog it leaves
-    # drains over the next frames. The steady state is after the first second.
-    steady = [flowed[s] - ready[s] for s in stamps[int(E2E_HZ):] if s in flowed and s in ready]
-    if steady:
-        row["steady"] = stats(steady)
+    # The episode's first frame costs a relocation and a start (0.5-1 s): the frames behind it queue,
+    # and the backlog drains at what the pipeline is faster than the camera. It has drained at the first
+    # frame whose FlowState came within one camera period; the steady state is from there on.
+    drained = next((i for i, dt in enumerate(per_frame) if i > 0 and dt is not None and dt <= 1.0 / E2E_HZ), None)
+    row["first_frame_ms"] = None if per_frame[0] is None else 1000.0 * per_frame[0]
+    row["backlog_frames"] = drained  # None: the backlog never drained
+    if drained is not None:
+        row["steady"] = stats([dt for dt in per_frame[drained:] if dt is not None])
+    row["latency_ms"] = [None if dt is None else round(1000.0 * dt, 1) for dt in per_frame]
     row["dropped_at"] = _ranges([i for i, s in enumerate(stamps) if s not in flowed])
     return row
 
@@ -338,10 +346,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"  camera→roi→tracker processes at {E2E_HZ:g} Hz: {row['dropped']} of {row['frames']} frames "
                   f"without a FlowState (frame ranges {row['dropped_at']}; the camera forwarded "
                   f"{row['camera_forwarded']})")
+            first = "?" if row["first_frame_ms"] is None else f"{row['first_frame_ms']:.0f} ms"
             if "steady" in row:
                 st = row["steady"]
                 print(f"{label:<10}{'':>7}  {'e2e steady':<12}{st['p50_ms']:>8.2f}{st['p99_ms']:>8.2f}"
-                      f"{st['max_ms']:>8.2f}{st['n']:>8}  after the first second")
+                      f"{st['max_ms']:>8.2f}{st['n']:>8}  from frame {row['backlog_frames']}, where the backlog "
+                      f"behind the first frame ({first}: relocation and start) had drained")
+            else:
+                print(f"{label:<10}{'':>7}  {'e2e steady':<12}  the backlog behind the first frame "
+                      f"({first}) never drained: the pipeline is slower than the camera here")
     target = [
         r
         for r in results["rows"]

@@ -18,7 +18,8 @@ and a (volatile) subscriber that has not matched the publisher yet loses the fir
 EpisodeEvent topics are played with the events' own QoS (transient-local,
 :func:`flora_nodes.node_support.episode_event_qos`), so a bag's START, its very first message,
 reaches the roi and tracker nodes even when they match late; the player waits for each event to
-be acknowledged before going on, so none is pushed out of the short event history. A truncated bag (a
+be acknowledged before going on, so none is pushed out of the short event history, and that wait pauses
+the playback's clock (the frames behind an event keep their pace, not follow it in a burst). A truncated bag (a
 recording cut short by a crash) is played up to its last complete chunk, with a warning naming
 the file. Remapping: ``remaps`` entries ``"/from:=/to"`` rename recorded topics (``wait_for``
 names the published names); ROS' own ``-r`` rules apply on top. With ``main: true`` in a graph
@@ -36,6 +37,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from flora.bags import BagError, BagReader
+from flora.playback import PlaybackClock
 from flora_msgs_py import convert
 from flora_nodes.node_support import declare_dataclass_parameters, episode_event_qos
 
@@ -130,20 +132,23 @@ class BagPlayerNode(Node):
         cfg = self.cfg
         ack = Duration(nanoseconds=int(cfg.ack_timeout_s * NS_PER_S))
         first_log: int | None = None
-        wall0 = time.monotonic()
-        next_report = wall0 + cfg.report_period_s
+        clock = PlaybackClock(cfg.rate)
+        next_report = time.monotonic() + cfg.report_period_s
         total = 0
         for m in self.reader.serialized(self.pubs):
             if first_log is None:
                 first_log = m.log_time_ns
             bag_s = (m.log_time_ns - first_log) / NS_PER_S
-            if cfg.rate > 0:
-                delay = wall0 + bag_s / cfg.rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+            clock.wait_until(bag_s)
             self.pubs[m.topic].publish(m.data)
-            if m.topic in self.events and not self.pubs[m.topic].wait_for_all_acked(ack):
-                self.get_logger().warning(f"{m.topic}: an event not acknowledged within {cfg.ack_timeout_s:g} s")
+            if m.topic in self.events:
+                # Waiting for the acknowledgement pauses the playback: a reader that lost the event gets it
+                # again only at the writer's next heartbeat (seconds with Fast DDS), and the frames behind it
+                # must not then go out in a burst (measured: 90 frames at once, the tracker's whole queue).
+                with clock.paused():
+                    acked = self.pubs[m.topic].wait_for_all_acked(ack)
+                if not acked:
+                    self.get_logger().warning(f"{m.topic}: an event not acknowledged within {cfg.ack_timeout_s:g} s")
             self.counts[m.topic] += 1
             total += 1
             if time.monotonic() >= next_report:
@@ -154,7 +159,7 @@ class BagPlayerNode(Node):
                 self.get_logger().warning(f"{topic}: last messages not acknowledged within {cfg.ack_timeout_s:g} s")
         if self.reader.truncated:
             self.get_logger().warning(f"{cfg.bag}: truncated or corrupt; played the {total} messages before the cut")
-        self.get_logger().info(f"done: {total} messages in {time.monotonic() - wall0:.1f} s ("
+        self.get_logger().info(f"done: {total} messages in {clock.elapsed():.1f} s of playback ("
                                + ", ".join(f"{t}: {n}" for t, n in self.counts.items()) + ")")
         return total
 
