@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flora.eval.results import write_json  # noqa: E402
-from launch_scripts.environment import FASTDDS_PROFILE, private_domain_id  # noqa: E402
+from launch_scripts.environment import FASTDDS_PROFILE, claim_domain_id  # noqa: E402
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
@@ -52,7 +52,7 @@ def run(label: str, trainer: str, budget: float, args: argparse.Namespace, work:
                                        "rl.utd_ratio": args.utd, "rl.hidden_dims": [256, 256],
                                        "rl.batch_size": 256, "rl.learning_starts": 8})
     overrides["sim_franka"] = {"rate_hz": args.camera_rate}
-    domain = private_domain_id(os.getpid() + 7 * len(list(work.iterdir())))
+    domain = claim_domain_id(os.getpid() + 7 * len(list(work.iterdir())))
     launcher = start_graph("sim_realtime.yaml", overrides, tmp / "logs", {"ROS_DOMAIN_ID": str(domain)})
     started = time.monotonic()
     try:

@@ -181,7 +181,7 @@ def end_to_end(label: str, frames: list[RgbdFrame], k: CameraIntrinsics, spec, n
 
     from flora.robot.topics import CameraTopics, FloraTopics
     from flora_msgs_py import convert
-    from launch_scripts.environment import FASTDDS_PROFILE, private_domain_id
+    from launch_scripts.environment import FASTDDS_PROFILE, claim_domain_id
     from launch_scripts.launcher import Graph, GraphLauncher
 
     # This process is a participant too: loopback discovery and the large shared-memory segment.
@@ -191,7 +191,7 @@ def end_to_end(label: str, frames: list[RgbdFrame], k: CameraIntrinsics, spec, n
     spec_path = spec.save(workdir / f"{label}.roi.yaml")
     bag = workdir / f"{label}.mcap"
     stamps = write_replay_bag(bag, frames, k, n_frames)
-    domain = private_domain_id(os.getpid() + len(label))
+    domain = claim_domain_id(os.getpid() + len(label))
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("latency_probe", context=ctx)

@@ -8,7 +8,9 @@ profile enlarges the shared-memory segment so camera frames are not dropped.
 
 from __future__ import annotations
 
+import fcntl
 import os
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -19,9 +21,59 @@ MAX_PRIVATE_DOMAIN = 100
 
 
 def private_domain_id(seed: int | None = None) -> int:
-    """A domain ID unlikely to collide with another graph on this machine."""
+    """A domain ID unlikely to collide with another graph on this machine (not claimed: see
+    :func:`claim_domain_id`)."""
     value = os.getpid() if seed is None else seed
     return MIN_PRIVATE_DOMAIN + value % (MAX_PRIVATE_DOMAIN - MIN_PRIVATE_DOMAIN + 1)
+
+
+# Claims are advisory file locks, one file per domain, shared by every user of the machine; the
+# kernel drops a lock when its holder exits, however it exits, so a killed run never leaks a domain.
+DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "flora_ros_domains"
+_claimed: dict[int, int] = {}  # domain → the open lock file's descriptor, in this process
+
+
+def claim_domain_id(seed: int | None = None) -> int:
+    """A private domain ID no other FLORA-ROS process on this machine holds, held until
+    :func:`release_domain_id` or this process's exit.
+
+    Tries the domains from ``private_domain_id(seed)`` on. Two pytest runs (or two ``flora demo``
+    runs) on one machine otherwise pick domains from their PIDs and can share one, and then each
+    graph's nodes hear the other's. Where the lock directory cannot be used, the unclaimed
+    ``private_domain_id(seed)`` is returned.
+    """
+    first = private_domain_id(seed)
+    span = MAX_PRIVATE_DOMAIN - MIN_PRIVATE_DOMAIN + 1
+    try:
+        if not DOMAIN_LOCK_DIR.is_dir():
+            DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
+            DOMAIN_LOCK_DIR.chmod(0o1777)  # every user's runs claim here, like /tmp itself
+    except OSError:
+        return first
+    for k in range(span):
+        domain = MIN_PRIVATE_DOMAIN + (first - MIN_PRIVATE_DOMAIN + k) % span
+        if domain in _claimed:
+            continue
+        try:
+            fd = os.open(DOMAIN_LOCK_DIR / f"{domain}.lock", os.O_RDONLY | os.O_CREAT, 0o666)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _claimed[domain] = fd
+        return domain
+    raise RuntimeError(f"all ROS domains {MIN_PRIVATE_DOMAIN}..{MAX_PRIVATE_DOMAIN} are held by other FLORA-ROS "
+                       f"processes on this machine (locks in {DOMAIN_LOCK_DIR})")
+
+
+def release_domain_id(domain: int) -> None:
+    """Give back a domain :func:`claim_domain_id` returned (a no-op for one not claimed here)."""
+    fd = _claimed.pop(domain, None)
+    if fd is not None:
+        os.close(fd)  # closing the descriptor drops its lock
 
 
 def ros_environment(domain_id: int, base: Mapping[str, str] | None = None, loopback_profile: bool = True) -> dict:

@@ -35,7 +35,7 @@ from typing import Any, TextIO
 
 import yaml
 
-from launch_scripts.environment import private_domain_id, ros_environment
+from launch_scripts.environment import claim_domain_id, release_domain_id, ros_environment
 
 STOP_GRACE_S = 5.0
 TAIL_LINES = 20
@@ -140,7 +140,8 @@ class GraphLauncher:
                  extra_env: Mapping[str, str] | None = None) -> None:
         self.graph = graph
         self.log_dir = Path(log_dir)
-        self.domain_id = private_domain_id() if domain_id is None else domain_id
+        self._claimed_domain = domain_id is None  # given back at stop()
+        self.domain_id = claim_domain_id() if domain_id is None else domain_id
         self.env = ros_environment(self.domain_id)
         self.env.update(extra_env or {})
         self.echo = echo
@@ -198,6 +199,8 @@ class GraphLauncher:
                 break
         for node in self.nodes:
             node.join_output()
+        if self._claimed_domain:
+            release_domain_id(self.domain_id)
 
     def node(self, name: str) -> subprocess.Popen:
         for n in self.nodes:

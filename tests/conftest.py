@@ -4,10 +4,17 @@ from __future__ import annotations
 
 import itertools
 import os
+from collections.abc import Iterator
 
 import pytest
 
-from launch_scripts.environment import FASTDDS_PROFILE, private_domain_id, ros_environment
+from launch_scripts.environment import (
+    FASTDDS_PROFILE,
+    claim_domain_id,
+    private_domain_id,
+    release_domain_id,
+    ros_environment,
+)
 
 # Set before anything imports rclpy or mujoco, for this process and every child it starts.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -19,7 +26,9 @@ _domains = itertools.count(private_domain_id())
 
 
 @pytest.fixture
-def ros_env() -> dict:
-    """Environment for the ROS processes of one test: loopback only, a domain no other test uses."""
-    domain = private_domain_id(next(_domains))
-    return ros_environment(domain)
+def ros_env() -> Iterator[dict]:
+    """Environment for the ROS processes of one test: loopback only, a domain no other test (of this
+    run or of another run on this machine) uses meanwhile."""
+    domain = claim_domain_id(next(_domains))
+    yield ros_environment(domain)
+    release_domain_id(domain)
