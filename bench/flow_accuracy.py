@@ -28,6 +28,8 @@ only the rendered RGB-D frames and the intrinsics. Measured:
   over the episode: of the tracked points and of the same points' true positions. A sum of
   frame-to-frame twists, not the twist since t = 0, so turns of more than half a revolution
   (bulb_unscrew: 1.25 turns) count whole; the sim's own count (the bulb's ``turned``) is beside it.
+  Again over only the RoI's points that lie on its own bodies: there flow against ideal is what
+  tracking makes of the body's own turn (bulb_unscrew: about a sixth of it, session 19).
 * **Relocation.** With the task's default-variant spec (``flora roi from-sim``); when it fails
   (loudly, as designed) the episode is retried with a spec made from that variant's own
   reference frame, and failing that with ground-truth boxes (an oracle) so tracking is still
@@ -203,10 +205,15 @@ def run_episode(
             fresh = np.zeros(len(flow.points), dtype=bool)
             fresh[reseeded] = True
             if previous:
-                pairs = flow.visible & previous["visible"] & ~fresh
-                for key, now, before in (
-                    ("turn_step", flow.points, previous["points"]),
-                    ("ideal_turn_step", true_ideal, previous["ideal"]),
+                seen_twice = flow.visible & previous["visible"] & ~fresh
+                # The same over the RoI's points that lie on its own bodies only: what tracking makes of a
+                # body's turn, apart from what points on something else (fingers on a bulb) add.
+                on_own = np.array([b in roi_bodies[names[r]] for b, r in zip(truth.body, roi_of, strict=True)])
+                for key, now, before, pairs in (
+                    ("turn_step", flow.points, previous["points"], seen_twice),
+                    ("ideal_turn_step", true_ideal, previous["ideal"], seen_twice),
+                    ("own_turn_step", flow.points, previous["points"], seen_twice & on_own),
+                    ("ideal_own_turn_step", true_ideal, previous["ideal"], seen_twice & on_own),
                 ):
                     now_flow, before_flow = (MotionFlow(names, flow.counts, p, pairs) for p in (now, before))
                     for i, n in enumerate(names):
@@ -300,7 +307,7 @@ def turn_seen(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     keeps one ("true": the bulb's, else None)."""
     out: dict[str, Any] = {
         n: {key: [float(sum(f[n].get(f"{prefix}turn_step", 0.0) for f in e["frames"])) for e in episodes]
-            for key, prefix in (("flow", ""), ("ideal", "ideal_"))}
+            for key, prefix in (("flow", ""), ("ideal", "ideal_"), ("own_flow", "own_"), ("own_ideal", "ideal_own_"))}
         for n in episodes[0]["names"]
     }
     out["true"] = [e["frames"][-1]["true_turn"] for e in episodes]
@@ -455,15 +462,18 @@ def _print_task(task: str, table: dict[str, Any], invariance: dict[str, Any]) ->
         share, tip = row["finger_share"], row["tool_error"]
         print(f"{variant:<10}{cells} {share['first']:.2f}->{share['last']:.2f}  {_fmt(tip['median_cm'], 5)} "
               f"({_fmt(tip['p90_cm'], 5)})  {','.join(row['relocation_used'])}  frame err {frame}")
-    print("-- turn about the table's normal, rad, summed frame to frame: flow / ideal per seed (sim's own count)")
-    for variant, row in table.items():
-        turn = row["turn"]
-        cells = "   ".join(
-            f"{n} " + " ".join(f"{a:+.2f}/{b:+.2f}" for a, b in zip(turn[n]["flow"], turn[n]["ideal"], strict=True))
-            for n in names
-        )
-        true = "" if turn["true"][0] is None else "   (sim " + " ".join(f"{t:+.2f}" for t in turn["true"]) + ")"
-        print(f"{variant:<10}{cells}{true}")
+    for prefix, which in (("", "all its points"), ("own_", "only its points on its own bodies")):
+        print(f"-- turn about the table's normal, rad, summed frame to frame, {which}: flow / ideal per seed "
+              "(sim's own count)")
+        for variant, row in table.items():
+            turn = row["turn"]
+            cells = "   ".join(
+                f"{n} " + " ".join(f"{a:+.2f}/{b:+.2f}" for a, b in zip(turn[n][f"{prefix}flow"],
+                                                                       turn[n][f"{prefix}ideal"], strict=True))
+                for n in names
+            )
+            true = "" if turn["true"][0] is None else "   (sim " + " ".join(f"{t:+.2f}" for t in turn["true"]) + ")"
+            print(f"{variant:<10}{cells}{true}")
     for variant, comps in invariance.items():
         keys = [k for k in comps[0] if k != "steps_compared"]
         print(
