@@ -14,7 +14,8 @@ consumers go by the ``episode`` counter and drop the stale copy.
 RoI source: with ``roi_source: self`` (default) the tracker relocates on each episode's first
 frame and publishes the RoiArray. With ``roi_source: topic`` the ``roi`` node relocates and the
 tracker takes its RoiArray (matched by ``episode``) and starts the generator from those RoIs on
-the same frame; frames wait (at most ``roi_wait_frames``) until the RoiArray arrives. An RoiArray
+the same frame; frames wait (at most ``roi_wait_frames``; later ones are dropped, the episode's first
+frame is kept) until the RoiArray arrives. An RoiArray
 without RoIs is the roi node's "relocation failed": the episode is skipped. RoIs relocated on a
 later frame than the tracker's first (the roi node missed frames) start the episode on that later
 frame; RoIs from an earlier frame are used with a warning. An RoiArray for a newer episode than any
@@ -245,14 +246,19 @@ class TrackerNode(Node):
                 self.get_logger().warning(f"rerun logging failed: {exc}")
 
     def hold(self, msg) -> None:
-        """Keep a frame until its episode's RoiArray arrives; the oldest goes when too many wait."""
-        self.held.append(msg)
-        if len(self.held) > self.cfg.roi_wait_frames:
-            lost = self.held.popleft()
+        """Keep a frame until its episode's RoiArray arrives; when too many wait, the newest is dropped.
+
+        The oldest held frame is the episode's first, the one its RoIs are relocated on: dropping it
+        (as this did before) lost the whole episode once the RoIs came, where dropping the newest costs
+        a gap in the tracks."""
+        if self.held and len(self.held) >= max(self.cfg.roi_wait_frames, 1):
             self.failures += 1
-            self.get_logger().error(f"no RoiArray for the episode starting at frame {convert.stamp_ns_of(lost)} "
-                                    f"after {self.cfg.roi_wait_frames} frames: frame dropped (is the roi node up?)",
+            self.get_logger().error(f"no RoiArray for the episode starting at frame "
+                                    f"{convert.stamp_ns_of(self.held[0])} after {len(self.held)} frames: frame "
+                                    f"{convert.stamp_ns_of(msg)} dropped (is the roi node up?)",
                                     throttle_duration_sec=2.0)
+            return
+        self.held.append(msg)
 
     def close(self) -> None:
         if self.viz is not None:

@@ -139,6 +139,54 @@ def test_a_start_the_tracker_missed_is_taken_from_the_roi_nodes_rois(tmp_path: P
     assert "no START heard" in node_log(graph, "tracker")
 
 
+def test_rois_later_than_the_tracker_can_wait_cost_frames_not_the_episode(tmp_path: Path, ros_env: dict,
+                                                                         participant) -> None:
+    """The roi node's RoiArray reaches the tracker only after the whole bag: the tracker holds the episode's
+    first frames (``roi_wait_frames``), drops the later ones with an error, and starts on the first frame."""
+    from flora_msgs.msg import FlowState, RgbdFrame, RoiArray
+
+    from flora_nodes.roi import roi_qos
+
+    spec = tmp_path / "box_open.roi.yaml"
+    assert flora_main(["roi", "from-sim", "--task", "box_open", "--out", str(spec)]) == 0
+    bag = record_bag(tmp_path / "bags")
+    wait_frames = 8
+    frames = participant.record(RgbdFrame, FLORA.rgbd)
+    flows = participant.record(FlowState, FLORA.flow)
+    late_rois = participant.record(RoiArray, "/flora/rois_late")
+    nodes = [
+        {"name": "camera", "module": "flora_nodes.camera"},
+        {"name": "roi", "module": "flora_nodes.roi", "remappings": {FLORA.rois: "/flora/rois_late"},
+         "parameters": {"roi_spec": str(spec)}},
+        {"name": "tracker", "module": "flora_nodes.tracker",
+         "parameters": {"roi_spec": str(spec), "roi_source": "topic", "roi_wait_frames": wait_frames}},
+    ]
+    graph = participant.watch(launch(nodes, tmp_path / "logs", ros_env))
+    forward = participant.publisher(RoiArray, FLORA.rois, roi_qos(8))
+    replay = None
+    try:
+        node = participant.node
+        participant.spin_until(lambda: node.count_subscribers(FLORA.rgbd) >= 3 and node.count_subscribers(FLORA.rois)
+                               >= 1 and node.count_subscribers(FLORA.episode_event) >= 2, 90, "camera, roi and tracker")
+        replay = participant.watch(launch([player(bag, rate=2.0, wait_for=[CAM.color, CAM.depth, CAM.camera_info,
+                                                                           FLORA.episode_event])],
+                                          tmp_path / "logs_player", ros_env))
+        participant.spin_until(lambda: replay.finished and len(late_rois) == 1, 120, "the bag and the roi node's RoIs")
+        participant.spin_until(lambda: len(frames) > wait_frames + 5, 30, "the frames")
+        assert flows == []  # everything waited for the RoIs
+        forward.publish(late_rois[0])
+        participant.spin_until(lambda: len(flows) >= wait_frames, 60,
+                               lambda: f"the held frames' flows ({len(flows)} of {wait_frames})")
+        participant.spin_for(1.0)
+    finally:
+        graph.stop()
+        if replay is not None:
+            replay.stop()
+    assert [convert.stamp_ns_of(m) for m in flows] == [convert.stamp_ns_of(m) for m in frames[:wait_frames]]
+    assert [m.step for m in flows] == list(range(wait_frames)) and {m.episode for m in flows} == {1}
+    assert f"after {wait_frames} frames: frame" in node_log(graph, "tracker")
+
+
 def test_a_reference_that_does_not_match_the_scene_fails_loudly(tmp_path: Path, ros_env: dict, participant) -> None:
     """peg_insert's reference against a box_open scene: no RoIs, no flow, the failure named in the logs."""
     from flora_msgs.msg import FlowState, RoiArray
