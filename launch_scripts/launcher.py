@@ -36,6 +36,7 @@ from typing import Any, TextIO
 import yaml
 
 from launch_scripts.environment import claim_domain_id, release_domain_id, ros_environment
+from launch_scripts.fastdds_shm import remove_stale_segments
 
 STOP_GRACE_S = 5.0
 TAIL_LINES = 20
@@ -201,6 +202,10 @@ class GraphLauncher:
             node.join_output()
         if self._claimed_domain:
             release_domain_id(self.domain_id)
+        # A node killed on the way down leaves its shared-memory segment behind (memory, until removed).
+        freed = remove_stale_segments()
+        if freed.count:
+            self._say(f"removed {freed.count} stale Fast DDS segments ({freed.bytes / 1e6:.0f} MB) from /dev/shm")
 
     def node(self, name: str) -> subprocess.Popen:
         for n in self.nodes:

@@ -32,3 +32,10 @@ def ros_env() -> Iterator[dict]:
     domain = claim_domain_id(next(_domains))
     yield ros_environment(domain)
     release_domain_id(domain)
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Nodes the tests killed on purpose leave their Fast DDS segments in /dev/shm, which is memory."""
+    from launch_scripts.fastdds_shm import remove_stale_segments
+
+    remove_stale_segments()

@@ -34,7 +34,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.timeout > 0:
         raise SystemExit(f"--timeout must be positive, got {args.timeout}")
+    from launch_scripts.fastdds_shm import stale_segments
+
     checks = doctor.check_environment(os.environ)
+    stale = stale_segments()
+    checks.append(doctor.check_shared_memory(stale.count, stale.bytes))
     checks += doctor.check_imports(IMPORTS, importlib.import_module)
     ros_ok = all(c.level == doctor.OK for c in checks if c.name.startswith("import "))
     config = None

@@ -104,6 +104,16 @@ def check_environment(env: Mapping[str, str]) -> list[Check]:
     return checks
 
 
+def check_shared_memory(stale_count: int, stale_bytes: int) -> Check:
+    """Fast DDS segments in /dev/shm that killed processes left (``launch_scripts.fastdds_shm``): memory
+    nothing uses until they are removed."""
+    if stale_count == 0:
+        return Check("shared memory", OK, "no stale Fast DDS segments in /dev/shm")
+    return Check("shared memory", WARN, f"{stale_count} Fast DDS segments in /dev/shm ({stale_bytes / 1e6:.0f} MB of "
+                 "memory) belong to processes that died without removing them; free them with "
+                 "`python -m launch_scripts.fastdds_shm` (the launcher also does on each stop)")
+
+
 def check_imports(modules: Mapping[str, str], importer: Callable[[str], Any]) -> list[Check]:
     """``modules``: import name → what to do when it is missing; ``importer`` is importlib.import_module."""
     checks = []
