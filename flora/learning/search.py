@@ -45,14 +45,6 @@ and stayed there until the lid rose — RLPD learned to hover at the handle, 0/2
 same program with the goal at 6.5 cm (no setback) gave 17/20 at 4k. J alone prefers the tighter goal: its
 C_pbrs and C_prog count a finished stage's plateau against it, and the fall costs them one frame.
 
-Stage check (in the selection order, after the reach gate): a candidate in which some stage is entered by
-no demo is chosen only when no candidate has every stage entered. Such a stage's gate is shut on all the
-data it was tuned on, so nothing there tells where it opens — and it may open anywhere else. Measured on
-Meta-World button-press-topdown (session 19): the last stage's gate, ``Δvertical_offset(gripper, target)
-< θ``, held below −1 cm by the jitter rule, never opened on a demo (the demos' gripper ends 5 cm above its
-start), but did on 5 of 10 random-policy trajectories, which the potential then ranked at or above the
-successes (reward rank 0.55, difference 0.56 in distribution).
-
 Per-stage scores given to the proposer (over D_demo):
 
 * ``stage_acc/k`` — fraction of frames labelled k whose predicted stage is k;
@@ -193,8 +185,6 @@ class CandidateRecord:
     """Mean over D_demo of each demo's largest sustained fall of the potential below its best so far."""
     curves: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     """(potentials, stages) per demo of D_demo (train first, then val) at θ*."""
-    unentered: tuple[int, ...] = ()
-    """Stages that no demo of D_demo enters at θ* (module docstring: stage check)."""
 
     def scored(self) -> ScoredCandidate:
         """The candidate as the reflection set holds it."""
@@ -207,8 +197,6 @@ class CandidateRecord:
             terms["reach_gain_beside_target"] = self.reach_gain
         if self.setback is not None:
             terms["setback"] = self.setback
-        if self.unentered:
-            terms["stages_no_demo_enters"] = float(len(self.unentered))
         return ScoredCandidate(program=self.program, theta=dict(self.theta), train_score=self.train.mean,
                                val_score=self.val.mean, terms=terms, curve_summary=self.curve_summary(),
                                iteration=self.iteration)
@@ -431,7 +419,6 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
             [(p, s, d.labels) for (p, s), d in zip(record.curves, all_demos, strict=True)], config.gamma,
             config.weights)
         record.stages = stage_diagnostics(record.curves, [d.labels for d in all_demos], num_stages)
-        record.unentered = tuple(k for k in range(num_stages) if not any(np.any(st == k) for _, st in record.curves))
         record.value = record.demo.mean
         variants = [scaled_demos(all_demos, f) for f in config.invariance_scales]
         if config.invariance_late_start > 0:
@@ -507,10 +494,9 @@ def passes_reach_gate(record: CandidateRecord, config: SearchConfig) -> bool:
     return record.reach_gain is None or record.reach_gain <= config.reach_check_max
 
 
-def _rank(record: CandidateRecord, config: SearchConfig) -> tuple[bool, bool, float]:
-    """The selection order: candidates within the reach gate first, then those the demos take through every
-    stage (stage check), then by selection value."""
-    return passes_reach_gate(record, config), not record.unentered, record.value
+def _rank(record: CandidateRecord, config: SearchConfig) -> tuple[bool, float]:
+    """The selection order: candidates within the reach gate first, then by selection value."""
+    return passes_reach_gate(record, config), record.value
 
 
 def _top(history: Sequence[CandidateRecord], m: int, config: SearchConfig) -> list[CandidateRecord]:

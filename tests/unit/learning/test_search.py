@@ -9,13 +9,10 @@ from flora.learning.dataset import split
 from flora.learning.labels import oracle_labels
 from flora.learning.proposer import ProposalContext, ProposalStats
 from flora.learning.search import (
-    CandidateRecord,
     LabelledDemo,
     SearchConfig,
     SearchError,
     _inner_loop,
-    _rank,
-    _top,
     evaluate,
     late_start_demos,
     mean_setback,
@@ -226,39 +223,3 @@ def test_the_reflection_set_is_in_the_selections_order(splits) -> None:
         proposer = RecordingProposer(FixedProposer([HEIGHT_ONLY, DISTANCE]))
         run_search(proposer, synthetic.spec(), train, val, SearchConfig(**base, reach_check_max=gate), progress=False)
         assert [c.program.name for c in proposer.contexts[1].reflection] == [first]
-
-
-# The synthetic task's three stages: reach the block, carry it to the bin, in the bin (its last frame).
-STAGED = PotentialProgram("staged", (
-    "def potential(o_t, o_0, theta):\n"
-    "    stage = 0\n"
-    "    if distance(o_t, 'hand', 'block') < 0.04:\n"
-    "        stage = 1\n"
-    "    if distance(o_t, 'block', 'bin') < 0.05:\n"
-    "        stage = 2\n"
-    "    within = progress(distance(o_t, 'hand', 'block'), distance(o_0, 'hand', 'block'), 0.02)\n"
-    "    if stage >= 1:\n"
-    "        within = progress(distance(o_t, 'block', 'bin'), distance(o_0, 'block', 'bin'), 0.04)\n"
-    "    return stage_progress(stage, 3, within), stage\n"))
-# The same, but its last stage waits for the hand to come 1 m below where it started: no demo gets there.
-SHUT_LAST_STAGE = PotentialProgram("shut_last_stage", STAGED.source.replace(
-    "distance(o_t, 'block', 'bin') < 0.05",
-    "axis_offset(o_t, 'hand', 'bin', 'z') - axis_offset(o_0, 'hand', 'bin', 'z') < -1.0"))
-
-
-def test_the_inner_loop_names_the_stages_no_demo_enters(splits) -> None:
-    train, val = splits
-    config = SearchConfig(bo_budget=1, bo_initial_points=1, invariance_scales=(), invariance_late_start=0.0)
-    assert _inner_loop(STAGED, 0, train, val, config, 3, seed=0).unentered == ()
-    shut = _inner_loop(SHUT_LAST_STAGE, 0, train, val, config, 3, seed=0)
-    assert shut.unentered == (2,) and shut.scored().terms["stages_no_demo_enters"] == 1.0
-
-
-def test_the_selection_prefers_every_stage_entered_over_a_higher_value() -> None:
-    config = SearchConfig()
-    entered = CandidateRecord(program=STAGED, theta={}, iteration=0, value=1.0)
-    shut = CandidateRecord(program=SHUT_LAST_STAGE, theta={}, iteration=0, value=2.5, unentered=(2,))
-    ungated = CandidateRecord(program=STAGED, theta={}, iteration=0, value=3.0, reach_gain=0.9)
-    order = sorted([shut, ungated, entered], key=lambda r: _rank(r, config), reverse=True)
-    assert order == [entered, shut, ungated]  # the reach gate first, then the stage check, then the value
-    assert _top([shut, entered], 1, config) == [entered]
