@@ -33,6 +33,21 @@ DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "flora_ros_domains"
 _claimed: dict[int, int] = {}  # domain → the open lock file's descriptor, in this process
 
 
+def try_exclusive_lock(path: Path, create: bool = False) -> int | None:
+    """An open descriptor of ``path`` holding an exclusive ``flock`` on it (closing it releases the lock),
+    or None when another open file holds one or the file cannot be opened."""
+    try:
+        fd = os.open(path, os.O_RDONLY | (os.O_CREAT if create else 0), 0o666)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
 def claim_domain_id(seed: int | None = None) -> int:
     """A private domain ID no other FLORA-ROS process on this machine holds, held until
     :func:`release_domain_id` or this process's exit.
@@ -54,17 +69,10 @@ def claim_domain_id(seed: int | None = None) -> int:
         domain = MIN_PRIVATE_DOMAIN + (first - MIN_PRIVATE_DOMAIN + k) % span
         if domain in _claimed:
             continue
-        try:
-            fd = os.open(DOMAIN_LOCK_DIR / f"{domain}.lock", os.O_RDONLY | os.O_CREAT, 0o666)
-        except OSError:
-            continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            continue
-        _claimed[domain] = fd
-        return domain
+        fd = try_exclusive_lock(DOMAIN_LOCK_DIR / f"{domain}.lock", create=True)
+        if fd is not None:
+            _claimed[domain] = fd
+            return domain
     raise RuntimeError(f"all ROS domains {MIN_PRIVATE_DOMAIN}..{MAX_PRIVATE_DOMAIN} are held by other FLORA-ROS "
                        f"processes on this machine (locks in {DOMAIN_LOCK_DIR})")
 

@@ -14,12 +14,13 @@ creates its files a moment before it locks them).
 
 from __future__ import annotations
 
-import fcntl
 import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from launch_scripts.environment import try_exclusive_lock
 
 __all__ = ["StaleSegments", "remove_stale_segments", "stale_segments"]
 
@@ -75,16 +76,11 @@ def _size(f: Path) -> int:
 
 
 def _unheld(lock: Path) -> bool:
-    fd = os.open(lock, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
+    fd = try_exclusive_lock(lock)
+    if fd is None:
         return False
-    else:
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return True
-    finally:
-        os.close(fd)
+    os.close(fd)
+    return True
 
 
 def main() -> int:
