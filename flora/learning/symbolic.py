@@ -309,23 +309,66 @@ class SymbolicProposer:
             ends, starts = [c[-1] for c in col], [c[0] for c in col]
         return float(np.median(ends)), float(np.median(starts))
 
+    def _condition_bounds(self, genome: Genome, stage: int, cond: Condition) -> ParameterBounds:
+        """Bounds of the θ of one gate condition of ``stage`` in ``genome``, from the data."""
+        _, thr, pooled = self._condition_stats(stage, cond, genome)
+        if cond.kind != "threshold":  # a progress in [0, 1]; the ends are excluded for the same reason
+            return ParameterBounds(0.1, 0.95, float(np.clip(thr, 0.1, 0.95)))
+        bounds = _range_bounds(pooled, thr, 0.1)
+        assert cond.feature is not None
+        read_at_start = genome.composition == "latest" or stage == 1  # a gate evaluated at t = 0
+        if cond.relative or cond.feature.relative:
+            return self._clear_of_jitter(cond, bounds, thr, at_start=read_at_start)
+        if read_at_start:
+            return self._closed_at_start(cond, bounds)
+        return bounds
+
+    def _opens_on_demos(self, genome: Genome, stage: int, conditions: Sequence[Condition]) -> bool:
+        """Whether a gate of these conditions, each at the most permissive θ its bounds allow, holds
+        on any demo frame labelled ``stage`` (True when no frame is: nothing to judge by).
+
+        The bounds keep a change gate out of the tracking noise and an absolute gate shut at t = 0,
+        and a condition the data separate only inside that band is left with no θ that opens it;
+        two conditions may also never hold together. Measured on Meta-World (session 19):
+        button-press-topdown's "latest" last gate, ``Δvertical_offset(gripper, target) < θ``,
+        separates the press at θ ≈ +9 cm (the hand comes down to +8 cm over its start after rising
+        20), which holds at t = 0, so θ was held below −1 cm: no demo ever entered the last stage
+        and 5 of 10 random-policy trajectories did.
+        """
+        segs = self.table.segments(stage)
+        if not segs:
+            return True
+        holds = np.ones(sum(e - a for _, a, e in segs), dtype=bool)
+        for cond in conditions:
+            bounds = self._condition_bounds(genome, stage, cond)
+            col = self._condition_values(stage, cond, genome)
+            values = np.concatenate([col[d][a:e] for d, a, e in segs])
+            holds &= values < bounds.high if cond.op == "<" else values > bounds.low
+        return bool(holds.any())
+
+    def _without_dead_gates(self, genome: Genome) -> Genome:
+        """``genome`` with every gate that cannot open on a demo (:meth:`_opens_on_demos`) cut to the
+        best-scoring of its conditions that can, or else replaced by the best-scoring condition of that stage that can;
+        a gate left with none is kept."""
+        for k, b in enumerate(genome.blocks):
+            if b.gate is None or self._opens_on_demos(genome, k, b.gate.conditions):
+                continue
+            alive = sorted((c for c in b.gate.conditions if self._opens_on_demos(genome, k, (c,))),
+                           key=lambda c: -self._condition_stats(k, c, genome)[0])
+            if not alive:
+                alive = [c for _, c in self._gate_options(k, genome)
+                         if c not in b.gate.conditions and self._opens_on_demos(genome, k, (c,))][:1]
+                if not alive:
+                    continue
+            genome = genome.with_block(k, replace(b, gate=Gate((alive[0],))), label=genome.label)
+        return genome
+
     def _bounds(self, genome: Genome) -> dict[str, ParameterBounds]:
         out: dict[str, ParameterBounds] = {}
         for k, b in enumerate(genome.blocks):
             if b.gate is not None:
-                read_at_start = genome.composition == "latest" or k == 1  # a gate evaluated at t = 0
                 for j, c in enumerate(b.gate.conditions):
-                    _, thr, pooled = self._condition_stats(k, c, genome)
-                    if c.kind == "threshold":
-                        bounds = _range_bounds(pooled, thr, 0.1)
-                        assert c.feature is not None
-                        if c.relative or c.feature.relative:
-                            bounds = self._clear_of_jitter(c, bounds, thr, at_start=read_at_start)
-                        elif read_at_start:
-                            bounds = self._closed_at_start(c, bounds)
-                        out[gate_param(k, j)] = bounds
-                    else:  # a progress in [0, 1]; the ends are excluded for the same reason
-                        out[gate_param(k, j)] = ParameterBounds(0.1, 0.95, float(np.clip(thr, 0.1, 0.95)))
+                    out[gate_param(k, j)] = self._condition_bounds(genome, k, c)
             for j, part in enumerate(b.term.parts):
                 pooled = np.concatenate(self.table.column(part.feature))
                 goal, start = self._part_defaults(k, part)
@@ -607,6 +650,7 @@ class SymbolicProposer:
         return self._genomes.get(program.source)
 
     def _finish(self, genome: Genome) -> PotentialProgram:
+        genome = self._without_dead_gates(genome)
         genome = replace(genome, bounds=self._bounds(genome))
         self._count += 1
         program = render(genome, self.spec.task, f"{self.spec.task}_sym{self._count:03d}")

@@ -223,3 +223,58 @@ def test_a_gate_on_a_change_keeps_clear_of_jitter_on_the_side_it_is_read() -> No
                         assert b.high <= -floor + 1e-9 or np.isclose(b.low, -floor), (f, op, k, b)
     # Either side is reachable for either op (the peg lowered into its hole: "< +3 cm").
     assert ("<", True) in sides and (">", True) in sides and ("<", False) in sides
+
+
+def test_a_gate_its_bounds_keep_shut_on_every_demo_is_replaced_by_one_that_opens() -> None:
+    # Meta-World button-press-topdown (session 19): a "latest" gate on a change that the data
+    # separate on the side that holds at t = 0 is pushed past the noise band to where no demo
+    # frame passes; it never opened on a demo and opened on random trajectories.
+    proposer, _ = _proposer()
+    (program,), _ = proposer.propose(_context(proposer.spec), 1, np.random.default_rng(4))
+    base = replace(proposer.genome_of(program), composition="latest")
+    stage = 2
+    frames = proposer.table.segments(stage)
+    dead, alive = [], []
+    for f in proposer.table.features:
+        if f.relative or f.spec.unit != "m":
+            continue
+        for op in ("<", ">"):
+            cond = Condition(f, op, True)
+            genome = base.with_block(stage, replace(base.blocks[stage], gate=Gate((cond,))))
+            bound = proposer._bounds(genome)[f"gate{stage}"]
+            values = np.concatenate([proposer.table.column(f, relative=True)[d][a:e] for d, a, e in frames])
+            opens = np.any(values < bound.high) if op == "<" else np.any(values > bound.low)
+            assert proposer._opens_on_demos(genome, stage, (cond,)) == bool(opens)
+            (dead if not opens else alive).append(genome)
+    assert dead and alive
+    for genome in dead:
+        repaired = proposer.genome_of(proposer._finish(genome))
+        gate = repaired.blocks[stage].gate
+        assert gate is not None and gate != genome.blocks[stage].gate
+        assert proposer._opens_on_demos(repaired, stage, gate.conditions)
+        others = [k for k in range(genome.num_stages) if k != stage]
+        assert [repaired.blocks[k] for k in others] == [genome.blocks[k] for k in others]
+    for genome in alive:  # a gate that can open is left as it is
+        assert proposer.genome_of(proposer._finish(genome)).blocks[stage].gate == genome.blocks[stage].gate
+
+
+def test_a_gate_whose_two_conditions_never_hold_together_keeps_the_one_that_opens() -> None:
+    # Meta-World lever-pull (session 19): "the lever's progress > θ and Δheight > θ'" with the
+    # progress measured downwards: the two never held on one frame, and no demo reached the stage.
+    proposer, _ = _proposer()
+    (program,), _ = proposer.propose(_context(proposer.spec), 1, np.random.default_rng(4))
+    base = replace(proposer.genome_of(program), composition="cascade")
+    stage = 1  # many frames: each condition alone opens on some
+    conds = [Condition(f, op, True) for f in proposer.table.features if not f.relative and f.spec.unit == "m"
+             for op in ("<", ">")]
+    found = 0
+    for i, a in enumerate(conds):
+        for b in conds[i + 1:]:
+            genome = base.with_block(stage, replace(base.blocks[stage], gate=Gate((a, b))))
+            alone = [c for c in (a, b) if proposer._opens_on_demos(genome, stage, (c,))]
+            if len(alone) < 2 or proposer._opens_on_demos(genome, stage, (a, b)):
+                continue
+            found += 1
+            gate = proposer.genome_of(proposer._finish(genome)).blocks[stage].gate
+            assert gate is not None and len(gate.conditions) == 1 and gate.conditions[0] in alone
+    assert found
