@@ -100,7 +100,8 @@ EVAL_SEED_BASE = 100_000  # evaluation seeds: never used by the demos (0..) or t
 class OnlineReward:
     """One episode's reward of one kind; ``step`` gets the new frame's flow and the sim's info."""
 
-    def __init__(self, kind: str, artifact: RewardArtifact, classifier: SuccessClassifier | None = None) -> None:
+    def __init__(self, kind: str, artifact: RewardArtifact, classifier: SuccessClassifier | None = None,
+                 confirm_success: bool = False) -> None:
         from flora.reward import EpisodePotential, EpisodeReward
 
         if kind not in REWARDS:
@@ -110,7 +111,8 @@ class OnlineReward:
         self.artifact = artifact
         self.phi_max = artifact.phi_max
         self._potential = EpisodePotential(artifact) if kind == "flora" else None
-        self._flora = EpisodeReward(artifact) if kind == "flora" else None
+        # Only FLORA's reward has a program whose stage can confirm a success (EpisodeReward).
+        self._flora = EpisodeReward(artifact, confirm_success=confirm_success) if kind == "flora" else None
         self._dense: PBRSMS | None = PBRSMS.from_config(artifact.shaping_config()) if kind == "dense" else None
         self.last: dict[str, Any] = {}  # the last frame's potential, stage and milestone (for --trace)
 
@@ -128,7 +130,8 @@ class OnlineReward:
         success = bool(info["success"]) if self.classifier is None else self.classifier.success(rgb)
         if self._potential is not None:
             value = self._potential(flow)
-            shaped = self._flora.step(value.potential, success)
+            success = self._flora.confirmed(success, value.stage)  # what ends the episode, too
+            shaped = self._flora.step(value.potential, success, value.stage)
             self.last = {"potential": value.potential, "stage": value.stage, "milestone": shaped.milestone}
             return float(shaped.reward), success
         if self._dense is not None:
@@ -154,10 +157,13 @@ def relabel(record: DemoRecord, kind: str, shaping: PBRSMSConfig) -> DemoEpisode
     return DemoEpisode(record.observations, record.actions, rewards, record.terminated)
 
 
-def as_classified(record: DemoRecord, classifier: SuccessClassifier) -> DemoRecord | None:
+def as_classified(record: DemoRecord, classifier: SuccessClassifier,
+                  final_stage: int | None = None) -> DemoRecord | None:
     """The demo as the success classifier sees it: success where it first declares it, the demo cut there.
 
-    None when it declares success on the very first frame (no transition would be left)."""
+    With ``final_stage`` (``--confirm-success``), only where the artifact's stage is at least that too
+    (:class:`flora.reward.EpisodeReward`'s ``confirm_success``). None when it declares success on the very
+    first frame (no transition would be left)."""
     from flora.bags import BagReader
     from flora.learning.success_classifier import first_declared
     from flora.robot.topics import CameraTopics
@@ -170,8 +176,12 @@ def as_classified(record: DemoRecord, classifier: SuccessClassifier) -> DemoReco
     missing = wanted - set(frames)
     if missing:
         raise ValueError(f"{record.bag}: no colour frame at {len(missing)} of its flow stamps")
-    first = first_declared(classifier.scores(np.stack([frames[int(s)] for s in record.stamps_ns])),
-                           classifier.config.threshold)
+    scores = classifier.scores(np.stack([frames[int(s)] for s in record.stamps_ns]))
+    if final_stage is not None:
+        if record.stages is None:
+            raise ValueError(f"{record.bag}: no stages in the demo record; a success cannot be confirmed")
+        scores = np.where(record.stages >= final_stage, scores, -np.inf)
+    first = first_declared(scores, classifier.config.threshold)
     if first == 0:
         return None
     end = len(record.successes) if first is None else first + 1
@@ -180,7 +190,7 @@ def as_classified(record: DemoRecord, classifier: SuccessClassifier) -> DemoReco
         successes[first] = True
     return DemoRecord(record.bag, record.observations[:end], record.actions[:end - 1], record.potentials[:end],
                       successes, None if record.oracle_progress is None else record.oracle_progress[:end],
-                      record.stamps_ns[:end])
+                      record.stamps_ns[:end], None if record.stages is None else record.stages[:end])
 
 
 # --- the graph's path, in one process ------------------------------------------------------------------
@@ -360,7 +370,8 @@ def train(kind: str, records: Sequence[DemoRecord], artifact: RewardArtifact, ro
         path = trace_path if len(args.rewards) == 1 else trace_path.with_name(f"{trace_path.stem}_{kind}.jsonl")
         path.parent.mkdir(parents=True, exist_ok=True)
         trace = path.open("w", encoding="utf-8")
-    sim = LockstepSim(args.task, args.variant, roi_spec, roi_names, OnlineReward(kind, artifact, classifier),
+    reward = OnlineReward(kind, artifact, classifier, confirm_success=getattr(args, "confirm_success", False))
+    sim = LockstepSim(args.task, args.variant, roi_spec, roi_names, reward,
                       image_size=args.image_size, max_episode_steps=args.max_episode_steps, trace=trace)
     episodes = [relabel(r, kind, artifact.shaping_config()) for r in records]
     learner = RLPDLearner(sim.obs_dim, sim.act_dim, config, demo_buffer=demo_buffer(episodes))
@@ -593,6 +604,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--success", choices=("sim", "classifier"), default="sim",
                    help="where R comes from: the sim's success flag (default) or a success classifier trained on "
                         "the demos' frames, as on hardware (the paper's classifier-based sparse R)")
+    p.add_argument("--confirm-success", action="store_true",
+                   help="FLORA's reward counts a success only on a frame its program puts in the last stage "
+                        "(flora.reward.EpisodeReward's confirm_success; the demos are cut where it is confirmed); "
+                        "sparse and dense take R as it comes")
     p.add_argument("--success-classifier", type=Path, default=None,
                    help="with --success classifier: use this classifier (default: trained once into the cache)")
     p.add_argument("--artifact", type=Path, default=None, help="reuse this reward artifact (no recording/learning)")
@@ -660,18 +675,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                              args.task == "bulb_unscrew")
     classifier = None
     classifier_path = args.success_classifier or cache / "success_classifier.pt"
+    records_for = {kind: records for kind in args.rewards}
     if args.success == "classifier":
         classifier = success_classifier(classifier_path, bags, args.seed)
-        classified = [as_classified(r, classifier) for r in records]
-        for r, c in zip(records, classified, strict=True):
-            declared = "on its first frame: left out" if c is None else (
-                f"at frame {len(c.successes) - 1}" if c.terminated else "never")
-            recorded = np.flatnonzero(r.successes)
-            print(f"rl_sim: {r.bag.name}: recorded success at frame "
-                  f"{int(recorded[0]) if len(recorded) else '-'}, the classifier declares it {declared}", flush=True)
-        records = [c for c in classified if c is not None]
-        if not records:
-            raise RuntimeError("the success classifier declares success on the first frame of every demo")
+        for kind in args.rewards:
+            confirm = args.confirm_success and kind == "flora"
+            final = artifact.num_milestones - 1 if confirm else None
+            classified = [as_classified(r, classifier, final) for r in records]
+            for r, c in zip(records, classified, strict=True):
+                declared = "on its first frame: left out" if c is None else (
+                    f"at frame {len(c.successes) - 1}" if c.terminated else "never")
+                recorded = np.flatnonzero(r.successes)
+                print(f"rl_sim: {kind}: {r.bag.name}: recorded success at frame "
+                      f"{int(recorded[0]) if len(recorded) else '-'}, the classifier declares it {declared}"
+                      f"{' (confirmed by the last stage)' if confirm else ''}", flush=True)
+            records_for[kind] = [c for c in classified if c is not None]
+            if not records_for[kind]:
+                raise RuntimeError("the success classifier declares success on the first frame of every demo")
     print(f"rl_sim: {args.task}/{args.variant}, artifact {artifact_path}, {len(records)} demos "
           f"({sum(len(r.actions) for r in records)} transitions), UTD {config.utd_ratio}, batch {config.batch_size}, "
           f"{config.num_critics} critics (TD target: min of {config.critic_subset}), "
@@ -679,7 +699,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.roi_reference == "variant" and args.variant != "default":
         roi_path = cached_roi_spec(args.task, args.variant, cache)
     roi_spec = RoiSpec.load(roi_path)
-    suffix = "" if args.success == "sim" else f"_{args.success}"
+    suffix = ("" if args.success == "sim" else f"_{args.success}") + ("_confirmed" if args.confirm_success else "")
     out = args.out or RESULTS / f"rl_sim_{args.task}_{args.variant}{suffix}.json"
     header = {
         "task": args.task, "variant": args.variant, "env_steps": args.env_steps, "utd_ratio": config.utd_ratio,
@@ -687,7 +707,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "curve_episodes": args.curve_episodes or args.eval_episodes, "eval_every": args.eval_every,
         "artifact": str(artifact_path), "roi_spec": str(roi_path), "demo_bags": [str(b) for b in bags],
         "roi_reference": args.roi_reference, "rl_config": config.to_dict(), "image_size": args.image_size,
-        "max_episode_steps": args.max_episode_steps, "success": args.success,
+        "max_episode_steps": args.max_episode_steps, "success": args.success, "confirm_success": args.confirm_success,
         "success_classifier": None if classifier is None else {"path": str(classifier_path),
                                                                "report": classifier.report},
         "dense_reward": "PBRS-MS with the artifact's shaping over phi = ground-truth progress * phi_max, + success",
@@ -705,7 +725,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return png
 
     for kind in args.rewards:
-        results.append(train(kind, records, artifact, roi_spec, args, config, on_point=write, classifier=classifier))
+        results.append(train(kind, records_for[kind], artifact, roi_spec, args, config, on_point=write,
+                             classifier=classifier))
         write()
 
     print(f"\n{args.task}/{args.variant}: {args.env_steps} env steps, UTD {config.utd_ratio}, "

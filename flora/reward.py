@@ -82,18 +82,44 @@ class EpisodeReward:
 
     ``terminate_on_success``: success ends the episode (the sim's default and the real arm's),
     so the success step is terminal and its shaping uses the absorbing-state convention.
+
+    ``confirm_success``: a success signal counts only on a frame the program puts in its last stage
+    (``stage >= num_milestones - 1``); any other is refused (counted in ``refused``) and the episode
+    goes on. For a success source that can be wrong — a classifier trained on a few demos' frames —
+    the program's stage is a second witness. Why, measured (``bench/rl_sim.py --success classifier``,
+    box_open, session 14): RLPD found, within 2k env steps, a pose beside the closed box that the
+    classifier calls success and ended every episode there, with the sparse reward and with FLORA's,
+    whose potential there was still in its first stage.
     """
 
-    def __init__(self, artifact: RewardArtifact, terminate_on_success: bool = True) -> None:
+    def __init__(self, artifact: RewardArtifact, terminate_on_success: bool = True,
+                 confirm_success: bool = False) -> None:
         self.shaper: PBRSMS = artifact.make_shaper()
         self.terminate_on_success = terminate_on_success
+        self.confirm_success = confirm_success
+        self.final_stage = int(artifact.num_milestones) - 1
         self.done = False
+        self.refused = 0  # success signals refused this episode (confirm_success)
 
     def start(self, phi0: float) -> None:
         self.shaper.reset(phi0)
         self.done = False
+        self.refused = 0
 
-    def step(self, potential: float, success: bool) -> ShapedStep:
+    def confirmed(self, success: bool, stage: int | None) -> bool:
+        """``success`` as this reward counts it (see ``confirm_success``); ``stage`` is the frame's."""
+        if not self.confirm_success or not success:
+            return bool(success)
+        if stage is None:
+            raise ValueError("confirm_success: the frame's stage is needed to confirm a success")
+        if int(stage) >= self.final_stage:
+            return True
+        self.refused += 1
+        return False
+
+    def step(self, potential: float, success: bool, stage: int | None = None) -> ShapedStep:
+        """The transition into a frame with this ``potential``; ``stage`` is needed with ``confirm_success``."""
+        success = self.confirmed(success, stage)
         terminal = bool(success and self.terminate_on_success)
         result = self.shaper.step(potential, env_reward=float(success), terminal=terminal)
         self.done = terminal
@@ -115,7 +141,7 @@ class ScoredStep:
 
 
 def score_episode(artifact: RewardArtifact, flows: Sequence[MotionFlow], successes: Sequence[bool],
-                  terminate_on_success: bool = True) -> list[ScoredStep]:
+                  terminate_on_success: bool = True, confirm_success: bool = False) -> list[ScoredStep]:
     """Per-step potential, stage, milestone and shaped reward of one recorded episode.
 
     Row 0 is the first frame (no transition yet: reward 0); row t scores the transition into frame t.
@@ -126,13 +152,13 @@ def score_episode(artifact: RewardArtifact, flows: Sequence[MotionFlow], success
     if not flows:
         return []
     potential = EpisodePotential(artifact)
-    reward = EpisodeReward(artifact, terminate_on_success)
+    reward = EpisodeReward(artifact, terminate_on_success, confirm_success)
     first = potential.start(flows[0])
     reward.start(first.potential)
     rows = [ScoredStep(0, first.potential, first.stage, 0, 0.0, 0.0, 0.0, 0.0, first.valid, first.error)]
     for t in range(1, len(flows)):
         value = potential(flows[t])
-        shaped = reward.step(value.potential, bool(successes[t]))
+        shaped = reward.step(value.potential, bool(successes[t]), value.stage)
         rows.append(ScoredStep(t, value.potential, value.stage, shaped.milestone, shaped.reward, shaped.local,
                                shaped.global_, shaped.env_reward, value.valid, value.error))
         if reward.done:

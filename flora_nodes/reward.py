@@ -3,7 +3,8 @@
 Potentials and success signals of the same camera frame share a header stamp; the node pairs
 them by stamp and processes frames in order. Step 0 of an episode (its first frame) starts the
 shaper with φ(s_0) and publishes nothing; every later frame publishes the reward of the
-transition into it. A success ends the episode (absorbing terminal, see ``flora.shaping``).
+transition into it. A success ends the episode (absorbing terminal, see ``flora.shaping``); with
+``confirm_success`` only one on a frame the program puts in its last stage (others are refused, logged).
 
 An episode whose step 0 this node did not see (it was started, or restarted, mid-episode) is not
 scored at all: without φ(s_0) and the milestones reached so far its rewards would be silently
@@ -30,6 +31,9 @@ class RewardNodeConfig:
 
     artifact: str = ""  # path of the reward artifact: γ, K, φ_max and bonuses come from it
     terminate_on_success: bool = True  # success ends the episode (terminal transition)
+    # A success counts only on a frame the program puts in its last stage (flora.reward.EpisodeReward):
+    # for a success source that can be fooled, such as a classifier trained on a few demos' frames.
+    confirm_success: bool = False
     flora: FloraTopics = field(default_factory=FloraTopics)
 
 
@@ -44,7 +48,8 @@ class RewardNode(Node):
         self.cfg = declare_dataclass_parameters(self, RewardNodeConfig)
         if not self.cfg.artifact:
             raise ValueError("parameter 'artifact' (path of the reward artifact) is required")
-        self.shaping = EpisodeReward(RewardArtifact.load(self.cfg.artifact), self.cfg.terminate_on_success)
+        self.shaping = EpisodeReward(RewardArtifact.load(self.cfg.artifact), self.cfg.terminate_on_success,
+                                     self.cfg.confirm_success)
         self.episode: int | None = None
         self.scoring: int | None = None  # the episode whose step 0 started the shaper
         self.joined: int | None = None  # an episode joined mid-way (reported once)
@@ -104,7 +109,13 @@ class RewardNode(Node):
             success = self.successes.pop(stamp)
             if self.shaping.done:
                 continue  # the episode already ended on an earlier success
-            shaped = self.shaping.step(msg.potential, success)
+            confirmed = self.shaping.confirmed(success, msg.stage)
+            if success and not confirmed:
+                self.get_logger().info(f"episode {msg.episode} step {msg.step}: success signal refused, the program "
+                                       f"is in stage {msg.stage} of {self.shaping.final_stage + 1}",
+                                       throttle_duration_sec=2.0)
+            success = confirmed
+            shaped = self.shaping.step(msg.potential, success, msg.stage)
             self.pub.publish(convert.to_ros("flora_msgs/msg/RewardState", convert.reward_state_fields(
                 reward=shaped.reward, env_reward=shaped.env_reward, local_pbrs=shaped.local,
                 global_ms=shaped.global_, milestone=shaped.milestone, potential=msg.potential, stage=msg.stage,

@@ -49,6 +49,8 @@ class DemoRecord:
     """(T,) the sim's ground-truth progress in [0, 1] (ORACLE ONLY); None outside the sim."""
     stamps_ns: np.ndarray | None = None
     """(T,) the frames' header stamps (to find a frame's camera image in the bag)."""
+    stages: np.ndarray | None = None
+    """(T,) the artifact's stage of every frame (the program's second return value)."""
 
     @property
     def terminated(self) -> bool:
@@ -101,7 +103,7 @@ def read_demo_bags(
             continue
         poses, widths, actions = _proprio_and_actions(bag)
         potential = EpisodePotential(artifact)
-        observations, potentials, acts = [], [], []
+        observations, potentials, stages, acts = [], [], [], []
         for t, (stamp, flow) in enumerate(zip(demo.stamps_ns, demo.flows, strict=True)):
             stamp = int(stamp)
             if stamp not in poses:
@@ -110,6 +112,7 @@ def read_demo_bags(
             observations.append(build_observation(proprio, flow, roi_names, demo.flows[0]))
             value = potential.start(flow) if t == 0 else potential(flow)
             potentials.append(value.potential)
+            stages.append(value.stage)
             if t + 1 < demo.length:
                 if stamp not in actions:
                     raise ValueError(f"{bag}: no action answering frame {t} (stamp {stamp})")
@@ -119,7 +122,7 @@ def read_demo_bags(
             continue
         out.append(DemoRecord(bag, np.array(observations), np.array(acts), np.array(potentials, float),
                               np.asarray(demo.successes, bool), demo.oracle_progress,
-                              np.asarray(demo.stamps_ns, np.int64)))
+                              np.asarray(demo.stamps_ns, np.int64), np.array(stages, np.int64)))
     if bags and not out:
         raise ValueError(f"none of the {len(bags)} demo bags is usable (see the warnings above)")
     return out

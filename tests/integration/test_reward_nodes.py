@@ -11,21 +11,24 @@ import pytest
 from flora.reward import score_episode
 from flora_msgs_py import convert
 from tests.integration.ros_harness import launch
-from tests.unit.test_reward import FRAGILE, REACH, approach, artifact
+from tests.unit.test_reward import FRAGILE, REACH, STAGED, approach, artifact
 
 STEP_NS = 100_000_000
 
 
 
-@pytest.mark.parametrize("source", [REACH, FRAGILE], ids=["reach", "fragile"])
-def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, participant, source: str) -> None:
+@pytest.mark.parametrize(("source", "confirm"), [(REACH, False), (FRAGILE, False), (STAGED, True)],
+                         ids=["reach", "fragile", "confirmed"])
+def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, participant, source: str,
+                                             confirm: bool) -> None:
     from flora_msgs.msg import FlowState, PotentialState, RewardState, SuccessSignal
 
     art = artifact(source)
     path = art.save(tmp_path / "reward.yaml")
     launcher = participant.watch(launch([
         {"name": "potential", "module": "flora_nodes.potential", "parameters": {"artifact": str(path)}},
-        {"name": "reward", "module": "flora_nodes.reward", "parameters": {"artifact": str(path)}},
+        {"name": "reward", "module": "flora_nodes.reward",
+         "parameters": {"artifact": str(path), "confirm_success": confirm}},
     ], tmp_path / "logs", ros_env))
     try:
         rewards = participant.record(RewardState, "/flora/reward")
@@ -36,7 +39,8 @@ def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, part
                                and success_pub.get_subscription_count() >= 1
                                and participant.node.count_publishers("/flora/reward") >= 1, 60, "the reward nodes")
         flows = approach(12)
-        successes = [False] * 11 + [True]
+        # With confirm_success a success signal before the program's last stage (step 4) is refused.
+        successes = [False] * 11 + [True] if not confirm else [False] * 4 + [True] + [False] * 6 + [True]
         def send_warm_up(episode: int) -> None:  # two frames: a first frame and one the node can reward
             for step in (0, 1):
                 stamp = episode * 1_000_000_000 + step * STEP_NS
@@ -63,14 +67,15 @@ def test_online_rewards_equal_offline_scores(tmp_path: Path, ros_env: dict, part
         # Points travel as float32: score exactly what the nodes received.
         on_the_wire = [convert.motion_flow_from_msg(SimpleNamespace(**convert.flow_state_fields(f, 0, 0, 0)))
                        for f in flows]
-        expected = score_episode(art, on_the_wire, successes)
+        expected = score_episode(art, on_the_wire, successes, confirm_success=confirm)
+        assert len(expected) == len(flows)  # the early signal of the confirmed case did not end it
         for episode in episodes:
             got = [r for r in rewards if r.episode == episode]
             assert [r.step for r in got] == [row.step for row in expected[1:]]
             np.testing.assert_allclose([r.reward for r in got], [row.reward for row in expected[1:]], atol=1e-12)
             np.testing.assert_allclose([r.potential for r in got], [row.potential for row in expected[1:]])
             assert [r.milestone for r in got] == [row.milestone for row in expected[1:]]
-            assert got[-1].done and got[-1].success and not any(r.done for r in got[:-1])
+            assert got[-1].done and got[-1].success and not any(r.done or r.success for r in got[:-1])
         invalid = [p for p in potentials if not p.valid and p.episode in episodes]
         assert bool(invalid) == (source is FRAGILE)
         assert all("NaN" in p.error for p in invalid)

@@ -102,3 +102,42 @@ def test_a_one_frame_glitch_neither_dips_nor_unlocks_a_milestone() -> None:
 def test_median_frames_must_be_positive() -> None:
     with pytest.raises(ValueError, match="median_frames"):
         EpisodePotential(artifact(REACH), median_frames=0)
+
+
+STAGED = """
+def potential(o_t, o_0, theta):
+    d = distance(o_t, "gripper", "object")
+    d0 = distance(o_0, "gripper", "object")
+    p = progress(d, d0, theta["goal"])
+    stage = 3 if p > 0.9 else (1 if p > 0.3 else 0)
+    return p, stage
+"""
+
+
+def test_a_confirmed_success_needs_the_programs_last_stage() -> None:
+    from flora.reward import EpisodeReward
+
+    art = artifact(STAGED)  # 4 milestones: stages 0..3, the last is 3
+    reward = EpisodeReward(art, confirm_success=True)
+    plain = EpisodeReward(art)
+    for r in (reward, plain):
+        r.start(0.0)
+    # A success signal in stage 1 (a fooled classifier) is refused: no R, not terminal, counted.
+    refused, paid = reward.step(0.4, True, stage=1), plain.step(0.4, True, stage=1)
+    assert refused.env_reward == 0.0 and not reward.done and reward.refused == 1
+    assert paid.env_reward == 1.0 and plain.done
+    unsignalled = EpisodeReward(art)
+    unsignalled.start(0.0)
+    assert refused.reward == pytest.approx(unsignalled.step(0.4, False).reward)
+    accepted = reward.step(0.95, True, stage=3)
+    assert accepted.env_reward == 1.0 and reward.done
+    with pytest.raises(ValueError, match="stage"):
+        EpisodeReward(art, confirm_success=True).step(0.5, True)
+    assert EpisodeReward(art, confirm_success=True).confirmed(False, None) is False  # no success: nothing to check
+    # Offline scoring refuses the same frames the node would.
+    flows = approach(11)
+    successes = [False, False, False, True] + [False] * 6 + [True]
+    rows = score_episode(art, flows, successes, confirm_success=True)
+    assert len(rows) == 11 and rows[3].env_reward == 0.0 and rows[3].stage < 3
+    assert rows[-1].env_reward == 1.0 and rows[-1].stage == 3
+    assert len(score_episode(art, flows, successes)) == 4  # unconfirmed: the early signal ends it

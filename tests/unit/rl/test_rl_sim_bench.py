@@ -170,6 +170,18 @@ def test_with_a_success_classifier_the_demos_end_where_it_declares(setup: dict) 
     assert not never.terminated and len(never.actions) == len(record.actions)
     model.scores = lambda frames: np.ones(len(frames))
     assert bench.as_classified(record, model) is None
+    # --confirm-success: a classifier that declares everywhere is believed only where the program's
+    # stage is the last; the demo is cut at the first such frame.
+    import dataclasses
+
+    final = setup["artifact"].num_milestones - 1
+    assert record.stages is not None and len(record.stages) == len(record.successes)
+    assert bench.as_classified(record, model, final).terminated is False  # this program never leaves stage 0
+    first_final = len(record.successes) - 4
+    staged = dataclasses.replace(record, stages=np.where(np.arange(len(record.successes)) >= first_final, final, 1))
+    confirmed = bench.as_classified(staged, model, final)
+    assert len(confirmed.successes) == first_final + 1 and confirmed.terminated and confirmed.successes.sum() == 1
+    np.testing.assert_array_equal(confirmed.stages, staged.stages[: first_final + 1])
 
 
 def test_the_trace_has_a_row_per_frame_with_the_reward_and_the_truth(setup: dict) -> None:
