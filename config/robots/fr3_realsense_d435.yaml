@@ -52,6 +52,7 @@ franka_gripper:
 reward:                       # set per task, e.g. with --set potential.artifact=... or here
   artifact: ""
   roi_spec: ""
+  confirm_success: false      # true: a success counts only in the program's last stage (set it with a classifier)
 
 success:                      # where the sparse reward R comes from (flora/robot/success.py for the trade-offs)
   source: operator_topic      # a person publishes std_msgs/Bool true on /flora/operator/success

@@ -57,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         checks += doctor.check_limits(config)
         checks += doctor.check_franka_msgs(config)
         checks += doctor.check_reward(config, args.artifact)
+        checks.append(doctor.check_success_confirmation(config))
         if ros_ok:
             from flora_nodes.doctor_probe import probe
 

@@ -101,6 +101,9 @@ class RobotConfig:
     franka_gripper: FrankaGripperConfig = field(default_factory=FrankaGripperConfig)
     artifact: str = ""  # reward artifact (YAML from `flora learn`); may be set per run with --set
     roi_spec: str = ""  # RoI spec the artifact expects
+    # The reward node counts a success only in the program's last stage (flora.reward.EpisodeReward):
+    # for a success source that can be fooled, such as a classifier.
+    confirm_success: bool = False
     success: SuccessConfig = field(default_factory=SuccessConfig)
     reset: ResetSetup = field(default_factory=ResetSetup)
     extra_nodes: tuple[Mapping[str, Any], ...] = ()
@@ -123,7 +126,10 @@ class RobotConfig:
         if unknown:
             raise RobotConfigError(f"{source}: unknown keys {sorted(unknown)} (known: {sorted(_TOP_KEYS)})")
         reward = _section(raw, "reward", source)
-        _only(reward, {"artifact", "roi_spec"}, "reward", source)
+        _only(reward, {"artifact", "roi_spec", "confirm_success"}, "reward", source)
+        confirm = reward.get("confirm_success", False)
+        if not isinstance(confirm, bool):
+            raise RobotConfigError(f"{source}: reward.confirm_success must be true or false, got {confirm!r}")
         camera, driver = _section(raw, "camera", source), _section(raw, "driver", source)
         camera_topics = {k: camera.pop(k) for k in ("color", "depth", "camera_info") if k in camera}
         driver_topics = {k: driver.pop(k) for k in ("equilibrium_pose", "current_pose", "joint_states",
@@ -149,7 +155,8 @@ class RobotConfig:
                 gripper=str(raw.get("gripper", "")), clock_mode=str(raw.get("clock_mode", "realtime")),
                 control_rate_hz=float(raw.get("control_rate_hz", 10.0)),
                 base_frame_id=str(raw.get("base_frame_id", "base")), artifact=str(reward.get("artifact", "")),
-                roi_spec=str(reward.get("roi_spec", "")), extra_nodes=tuple(extra), source=source, **built)
+                roi_spec=str(reward.get("roi_spec", "")), confirm_success=confirm, extra_nodes=tuple(extra),
+                source=source, **built)
         except (TypeError, ValueError) as exc:
             raise RobotConfigError(f"{source}: {exc}") from exc
         return config
@@ -201,11 +208,11 @@ class RobotConfig:
                    "proprio_slop_s": self.driver.pose_stamp_tolerance_s, **driver}
         params = {
             "franka_bridge": bridge, "camera": {"reliability": self.camera.reliability, **camera},
-            "success": success, "learner": learner,
+            "success": success, "learner": learner, "reward": {"confirm_success": self.confirm_success},
         }
         if self.artifact:
             params["potential"] = {"artifact": self.artifact}
-            params["reward"] = {"artifact": self.artifact}
+            params["reward"]["artifact"] = self.artifact
         if self.roi_spec:
             params["roi"] = {"roi_spec": self.roi_spec}
             params["tracker"] = {"roi_spec": self.roi_spec}

@@ -56,6 +56,9 @@ def test_parameters_are_typed_as_the_nodes_declare_them(tmp_path: Path) -> None:
     assert isinstance(bridge["limits.table_height"], float) and isinstance(bridge["limits.watchdog_timeout_s"], float)
     assert params["potential"]["artifact"] == params["reward"]["artifact"] == "reward.yaml"
     assert params["tracker"]["roi_spec"] == "task.roi.yaml"
+    assert params["reward"]["confirm_success"] is False
+    raw["reward"]["confirm_success"] = True
+    assert RobotConfig.from_dict(raw).node_parameters()["reward"]["confirm_success"] is True
 
 
 @pytest.mark.parametrize(("change", "problem"), [
@@ -69,6 +72,7 @@ def test_parameters_are_typed_as_the_nodes_declare_them(tmp_path: Path) -> None:
     ({"camera": {"intrinsics": "guess"}}, "calibrate in the camera driver"),
     ({"success": {"source": "potential_dwell"}}, "needs the reward artifact"),
     ({"reset": {"mode": "magic"}}, "reset: mode"),
+    ({"reward": {"confirm_success": "yes"}}, "reward.confirm_success must be true or false"),
     ({"extra_nodes": [{"module": "x"}]}, "extra_nodes"),
 ])
 def test_bad_configs_name_the_file_section_and_problem(change: dict, problem: str) -> None:

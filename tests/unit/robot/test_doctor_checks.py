@@ -66,6 +66,16 @@ def test_reward_artifact(tmp_path: Path) -> None:
     assert [c.level for c in fragile] == [OK, WARN] and "ran, but" in fragile[1].message
 
 
+def test_a_classifier_success_source_wants_the_programs_confirmation() -> None:
+    raw = yaml.safe_load(SIM.read_text())
+    assert doctor.check_success_confirmation(RobotConfig.from_dict(raw)).level == OK  # a person's success
+    raw["success"] = {"source": "classifier"}
+    check = doctor.check_success_confirmation(RobotConfig.from_dict(raw))
+    assert check.level == WARN and "reward.confirm_success: true" in check.message
+    raw["reward"] = {**(raw.get("reward") or {}), "confirm_success": True}
+    assert doctor.check_success_confirmation(RobotConfig.from_dict(raw)).level == OK
+
+
 def sample(topic: str, type_name: str, rate_hz: float, n: int = 20, last: dict | None = None) -> TopicSample:
     stamps = [i / rate_hz for i in range(n)] if rate_hz else []
     return TopicSample(topic, type_name, (type_name,), stamps, 2.0, last)
