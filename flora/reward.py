@@ -145,7 +145,8 @@ def score_episode(artifact: RewardArtifact, flows: Sequence[MotionFlow], success
     """Per-step potential, stage, milestone and shaped reward of one recorded episode.
 
     Row 0 is the first frame (no transition yet: reward 0); row t scores the transition into frame t.
-    Scoring stops after a terminal (successful) step, as the episode did.
+    Scoring stops after a terminal (successful) step, as the episode did; with ``confirm_success`` a
+    success outside the program's last stage is refused there, as the reward node refuses it.
     """
     if len(flows) != len(successes):
         raise ValueError(f"{len(flows)} flows but {len(successes)} success flags")

@@ -112,7 +112,7 @@ class RewardNode(Node):
             confirmed = self.shaping.confirmed(success, msg.stage)
             if success and not confirmed:
                 self.get_logger().info(f"episode {msg.episode} step {msg.step}: success signal refused, the program "
-                                       f"is in stage {msg.stage} of {self.shaping.final_stage + 1}",
+                                       f"is in stage {msg.stage}, not the last ({self.shaping.final_stage})",
                                        throttle_duration_sec=2.0)
             success = confirmed
             shaped = self.shaping.step(msg.potential, success, msg.stage)

@@ -33,6 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     score.add_argument("--csv", required=True, type=Path, help="output CSV")
     score.add_argument("--roi-spec", type=Path, default=None,
                        help="RoI spec for bags without a /flora/flow topic (the Flow-Generator runs on the camera)")
+    score.add_argument("--confirm-success", action="store_true",
+                       help="count a recorded success only on a frame the program puts in its last stage, as the "
+                       "reward node does with confirm_success (the episode goes on past a refused one)")
     score.add_argument("--rerun", type=Path, default=None, metavar="PATH.rrd",
                        help="also write a rerun recording: per bag, frames, tracked points, potential, stage, "
                        "milestone, shaped reward (and the sim's truth when recorded)")
@@ -81,7 +84,8 @@ def run_score(args: argparse.Namespace) -> int:
                 print(f"warning: skipping {bag}: {exc}", file=sys.stderr)
                 failed += 1
                 continue
-            rows = score_episode(artifact, list(demo.flows), list(demo.successes))
+            rows = score_episode(artifact, list(demo.flows), list(demo.successes),
+                                 confirm_success=args.confirm_success)
             for r in rows:
                 writer.writerow((demo.name, r.step, int(demo.stamps_ns[r.step]), f"{r.potential:.6g}", r.stage,
                                  r.milestone, f"{r.reward:.6g}", f"{r.local:.6g}", f"{r.global_:.6g}",

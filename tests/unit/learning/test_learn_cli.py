@@ -74,6 +74,11 @@ def test_learn_then_score(workdir: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert entities["/demos/demo0/oracle/progress"] == len(demo0)
     assert entities["/demos/demo0/flow/points"] == len(demo0) + 1  # + the RoI names
     assert not any(k.endswith("labels/stage") for k in entities)  # scoring has no labels
+    # The learned program puts the demos' successes in its last stage, so confirming them changes nothing.
+    confirmed = workdir / "confirmed.csv"
+    assert main(["reward", "score", "--artifact", str(out), "--bags", bags[0], bags[1], "--csv", str(confirmed),
+                 "--confirm-success"]) == 0
+    assert list(csv.DictReader(confirmed.open())) == rows
 
 
 def test_learn_refuses_too_few_demos_and_bad_specs(workdir: Path, capsys: pytest.CaptureFixture[str]) -> None:
