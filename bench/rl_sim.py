@@ -678,10 +678,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     records_for = {kind: records for kind in args.rewards}
     if args.success == "classifier":
         classifier = success_classifier(classifier_path, bags, args.seed)
+        by_final: dict[int | None, list[DemoRecord | None]] = {}  # kinds that cut the demos alike share it
         for kind in args.rewards:
             confirm = args.confirm_success and kind == "flora"
             final = artifact.num_milestones - 1 if confirm else None
-            classified = [as_classified(r, classifier, final) for r in records]
+            if final in by_final:
+                records_for[kind] = [c for c in by_final[final] if c is not None]
+                continue
+            classified = by_final[final] = [as_classified(r, classifier, final) for r in records]
             for r, c in zip(records, classified, strict=True):
                 declared = "on its first frame: left out" if c is None else (
                     f"at frame {len(c.successes) - 1}" if c.terminated else "never")
