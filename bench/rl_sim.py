@@ -101,13 +101,15 @@ class OnlineReward:
     """One episode's reward of one kind; ``step`` gets the new frame's flow and the sim's info."""
 
     def __init__(self, kind: str, artifact: RewardArtifact, classifier: SuccessClassifier | None = None,
-                 confirm_success: bool = False) -> None:
+                 confirm_success: bool = False, success_frames: int = 1) -> None:
         from flora.reward import EpisodePotential, EpisodeReward
 
         if kind not in REWARDS:
             raise ValueError(f"unknown reward {kind!r}; known: {', '.join(REWARDS)}")
         self.kind = kind
         self.classifier = classifier  # None: the sim's success flag is R
+        self.success_frames = success_frames  # the classifier's frames in a row (the success node's classifier_frames)
+        self._above = 0  # frames in a row the classifier's score has been at or above its threshold
         self.artifact = artifact
         self.phi_max = artifact.phi_max
         self._potential = EpisodePotential(artifact) if kind == "flora" else None
@@ -117,6 +119,7 @@ class OnlineReward:
         self.last: dict[str, Any] = {}  # the last frame's potential, stage and milestone (for --trace)
 
     def start(self, flow0: MotionFlow, info: dict) -> None:
+        self._above = 0
         if self._potential is not None:
             value = self._potential.start(flow0)
             self._flora.start(value.potential)
@@ -127,12 +130,18 @@ class OnlineReward:
 
     def step(self, flow: MotionFlow, info: dict, rgb: np.ndarray) -> tuple[float, bool]:
         """(shaped reward of the transition into this frame, done); success ends the episode (terminal)."""
-        success = bool(info["success"]) if self.classifier is None else self.classifier.success(rgb)
+        score = None if self.classifier is None else self.classifier.score(rgb)
+        if score is not None:
+            self._above = self._above + 1 if score >= self.classifier.config.threshold else 0
+        signal = bool(info["success"]) if score is None else self._above >= self.success_frames
+        success = signal
         if self._potential is not None:
             value = self._potential(flow)
-            success = self._flora.confirmed(success, value.stage)  # what ends the episode, too
+            success = self._flora.confirmed(signal, value.stage)  # what ends the episode, too
             shaped = self._flora.step(value.potential, success, value.stage)
-            self.last = {"potential": value.potential, "stage": value.stage, "milestone": shaped.milestone}
+            # "signal": what the success source said, before any confirmation (--trace shows which one ended it)
+            self.last = {"potential": value.potential, "stage": value.stage, "milestone": shaped.milestone,
+                         "signal": signal, "score": score}
             return float(shaped.reward), success
         if self._dense is not None:
             phi = info["ground_truth"]["progress"] * self.phi_max
@@ -157,15 +166,16 @@ def relabel(record: DemoRecord, kind: str, shaping: PBRSMSConfig) -> DemoEpisode
     return DemoEpisode(record.observations, record.actions, rewards, record.terminated)
 
 
-def as_classified(record: DemoRecord, classifier: SuccessClassifier,
-                  final_stage: int | None = None) -> DemoRecord | None:
+def as_classified(record: DemoRecord, classifier: SuccessClassifier, final_stage: int | None = None,
+                  success_frames: int = 1) -> DemoRecord | None:
     """The demo as the success classifier sees it: success where it first declares it, the demo cut there.
 
-    With ``final_stage`` (``--confirm-success``), only where the artifact's stage is at least that too
-    (:class:`flora.reward.EpisodeReward`'s ``confirm_success``). None when it declares success on the very
-    first frame (no transition would be left)."""
+    ``success_frames``: the score at or above the threshold that many frames in a row (the success node's
+    ``classifier_frames``). With ``final_stage`` (``--confirm-success``), only where the artifact's stage is at
+    least that on the same frame (:class:`flora.reward.EpisodeReward`'s ``confirm_success``). None when it declares
+    success on the very first frame (no transition would be left)."""
     from flora.bags import BagReader
-    from flora.learning.success_classifier import first_declared
+    from flora.learning.success_classifier import verdicts
     from flora.robot.topics import CameraTopics
     from flora_msgs_py import sensors
 
@@ -177,11 +187,13 @@ def as_classified(record: DemoRecord, classifier: SuccessClassifier,
     if missing:
         raise ValueError(f"{record.bag}: no colour frame at {len(missing)} of its flow stamps")
     scores = classifier.scores(np.stack([frames[int(s)] for s in record.stamps_ns]))
+    declared = verdicts(scores, classifier.config.threshold, success_frames)
     if final_stage is not None:
         if record.stages is None:
             raise ValueError(f"{record.bag}: no stages in the demo record; a success cannot be confirmed")
-        scores = np.where(record.stages >= final_stage, scores, -np.inf)
-    first = first_declared(scores, classifier.config.threshold)
+        declared &= record.stages >= final_stage
+    hits = np.flatnonzero(declared)
+    first = int(hits[0]) if len(hits) else None
     if first == 0:
         return None
     end = len(record.successes) if first is None else first + 1
@@ -370,7 +382,8 @@ def train(kind: str, records: Sequence[DemoRecord], artifact: RewardArtifact, ro
         path = trace_path if len(args.rewards) == 1 else trace_path.with_name(f"{trace_path.stem}_{kind}.jsonl")
         path.parent.mkdir(parents=True, exist_ok=True)
         trace = path.open("w", encoding="utf-8")
-    reward = OnlineReward(kind, artifact, classifier, confirm_success=getattr(args, "confirm_success", False))
+    reward = OnlineReward(kind, artifact, classifier, confirm_success=getattr(args, "confirm_success", False),
+                          success_frames=getattr(args, "success_frames", 1))
     sim = LockstepSim(args.task, args.variant, roi_spec, roi_names, reward,
                       image_size=args.image_size, max_episode_steps=args.max_episode_steps, trace=trace)
     episodes = [relabel(r, kind, artifact.shaping_config()) for r in records]
@@ -608,6 +621,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="FLORA's reward counts a success only on a frame its program puts in the last stage "
                         "(flora.reward.EpisodeReward's confirm_success; the demos are cut where it is confirmed); "
                         "sparse and dense take R as it comes")
+    p.add_argument("--success-frames", type=int, default=1,
+                   help="with --success classifier: frames in a row the classifier's score must be at or above its "
+                        "threshold before it declares success (the success node's classifier_frames; default 1)")
     p.add_argument("--success-classifier", type=Path, default=None,
                    help="with --success classifier: use this classifier (default: trained once into the cache)")
     p.add_argument("--artifact", type=Path, default=None, help="reuse this reward artifact (no recording/learning)")
@@ -636,7 +652,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.rewards = rewards
     if args.max_episode_steps is None:
         args.max_episode_steps = episode_time_limit(args.task)
-    for name in ("env_steps", "eval_episodes", "max_episode_steps"):
+    for name in ("env_steps", "eval_episodes", "max_episode_steps", "success_frames"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be at least 1")
     if args.eval_every < 0 or args.curve_episodes < 0:
@@ -685,7 +701,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if final in by_final:
                 records_for[kind] = [c for c in by_final[final] if c is not None]
                 continue
-            classified = by_final[final] = [as_classified(r, classifier, final) for r in records]
+            classified = by_final[final] = [as_classified(r, classifier, final, args.success_frames) for r in records]
             for r, c in zip(records, classified, strict=True):
                 declared = "on its first frame: left out" if c is None else (
                     f"at frame {len(c.successes) - 1}" if c.terminated else "never")
@@ -703,7 +719,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.roi_reference == "variant" and args.variant != "default":
         roi_path = cached_roi_spec(args.task, args.variant, cache)
     roi_spec = RoiSpec.load(roi_path)
-    suffix = ("" if args.success == "sim" else f"_{args.success}") + ("_confirmed" if args.confirm_success else "")
+    suffix = (("" if args.success == "sim" else f"_{args.success}") + ("_confirmed" if args.confirm_success else "")
+              + (f"_frames{args.success_frames}" if args.success_frames > 1 else ""))
     out = args.out or RESULTS / f"rl_sim_{args.task}_{args.variant}{suffix}.json"
     header = {
         "task": args.task, "variant": args.variant, "env_steps": args.env_steps, "utd_ratio": config.utd_ratio,
@@ -712,6 +729,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "artifact": str(artifact_path), "roi_spec": str(roi_path), "demo_bags": [str(b) for b in bags],
         "roi_reference": args.roi_reference, "rl_config": config.to_dict(), "image_size": args.image_size,
         "max_episode_steps": args.max_episode_steps, "success": args.success, "confirm_success": args.confirm_success,
+        "success_frames": args.success_frames,
         "success_classifier": None if classifier is None else {"path": str(classifier_path),
                                                                "report": classifier.report},
         "dense_reward": "PBRS-MS with the artifact's shaping over phi = ground-truth progress * phi_max, + success",

@@ -41,7 +41,8 @@ class SuccessNode(Node):
             final = RewardArtifact.load(judge_cfg.artifact).shaping_config().phi_max  # the K-th milestone
         self.judge = SuccessJudge(judge_cfg, final_potential=final)
         self.signals = 0
-        self.successes = 0
+        self.successes = 0  # times the verdict turned to success (a classifier's can drop and come back)
+        self.verdict: tuple[int | None, bool] = (None, False)  # (episode, its last verdict)
         qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.create_publisher(SuccessSignal, flora.success, qos)
         if judge_cfg.clock == "potential":
@@ -107,8 +108,9 @@ class SuccessNode(Node):
         self.judge_frame(episode, self.camera_step, stamp, 0.0, False)
 
     def judge_frame(self, episode: int, step: int, stamp: int, potential: float, valid: bool) -> None:
-        was = self.judge.success and self.judge.episode == episode
+        was = self.verdict == (episode, True)
         success = self.judge.frame(episode, step, stamp, potential, valid, now=time.monotonic())
+        self.verdict = (episode, success)
         if success and not was:
             self.successes += 1
             self.get_logger().info(f"episode {episode}: success at step {step} ({self.judge.config.source})")

@@ -37,7 +37,7 @@ from torch import nn
 from flora.learning.frame_cnn import TorchThreads, frame_cnn, frames_to_tensor, random_shift
 
 __all__ = ["SuccessClassifier", "SuccessClassifierConfig", "SuccessFrames", "first_declared", "frames_from_bags",
-           "train_success_classifier"]
+           "train_success_classifier", "verdicts"]
 
 FORMAT = "flora-success-classifier/1"
 
@@ -131,9 +131,22 @@ def frames_from_bags(bags: Sequence[str | Path], margin_steps: int = 5) -> Succe
     return out
 
 
-def first_declared(scores: np.ndarray, threshold: float) -> int | None:
-    """The first frame whose score reaches ``threshold`` (where the success node would declare), or None."""
-    hits = np.flatnonzero(np.asarray(scores) >= threshold)
+def verdicts(scores: np.ndarray, threshold: float, frames: int = 1) -> np.ndarray:
+    """(T,) bool: success on each frame as the ``success`` node judges it — the score at or above ``threshold``
+    on this frame and the ``frames - 1`` before it (:class:`flora.robot.success.SuccessConfig`'s
+    ``classifier_frames``)."""
+    if frames < 1:
+        raise ValueError(f"frames must be >= 1, got {frames}")
+    above = np.asarray(scores) >= threshold
+    run = np.zeros(above.shape, np.int64)
+    for t, hit in enumerate(above):
+        run[t] = (run[t - 1] + 1 if t else 1) if hit else 0
+    return run >= frames
+
+
+def first_declared(scores: np.ndarray, threshold: float, frames: int = 1) -> int | None:
+    """The first frame the ``success`` node would declare success on (see :func:`verdicts`), or None."""
+    hits = np.flatnonzero(verdicts(scores, threshold, frames))
     return int(hits[0]) if len(hits) else None
 
 

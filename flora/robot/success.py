@@ -21,10 +21,16 @@ that frame's stamp):
 ``classifier``
     An external success classifier publishes ``std_msgs/Bool`` or ``std_msgs/Float32`` (a score,
     success at ≥ ``threshold``). Unattended and independent of the reward, but it needs a trained
-    model (and data to train it), and its false positives become reward too.
+    model (and data to train it), and its false positives become reward too. Its verdict is the
+    frame's own, not held: once the score has been at or above the threshold for
+    ``classifier_frames`` frames in a row, and for as long as it stays there. Why not held: the
+    reward node's ``confirm_success`` counts a success only on a frame the program puts in its last
+    stage, and a held verdict would let a false positive early in the episode be confirmed by any
+    later frame — the classifier and the program must agree on the same frame, as
+    ``bench/rl_sim.py --success classifier --confirm-success`` measures it.
 
-A success holds for the rest of the episode (the reward node ends the episode on it); a new
-episode number starts afresh, so a press meant for one episode never leaks into the next.
+Any other source's success holds for the rest of the episode (the reward node ends the episode on
+it); a new episode number starts afresh, so a press meant for one episode never leaks into the next.
 Frames on which the program failed (``valid`` false) break a dwell.
 """
 
@@ -59,6 +65,8 @@ class SuccessConfig:
     """classifier: a score at or above this is success (a Bool true counts as 1)."""
     classifier_max_age_s: float = 1.0
     """classifier: a value older than this (wall clock) is ignored: a dead classifier declares nothing."""
+    classifier_frames: int = 1
+    """classifier: frames in a row whose score must be at or above the threshold before it declares success."""
     clock: str = "potential"
     """Which frames get a signal: "potential" (PotentialState, the frames the reward node scores) or "camera"
     (colour images, for recording demonstrations before any reward exists; episodes from EpisodeEvent)."""
@@ -75,6 +83,8 @@ class SuccessConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number of seconds, got {value}")
+        if self.classifier_frames < 1:
+            raise ValueError(f"classifier_frames must be >= 1, got {self.classifier_frames}")
         if not math.isfinite(self.final_potential) or self.final_potential < 0:
             raise ValueError(f"final_potential must be >= 0 (0: the artifact's phi_max), got {self.final_potential}")
         if self.clock not in CLOCKS:
@@ -106,6 +116,7 @@ class SuccessJudge:
         self._operator = False
         self._dwell_start_ns: int | None = None
         self._classifier: tuple[float, float] | None = None  # (value, wall time it arrived)
+        self._classifier_run = 0  # frames in a row the classifier's value has been at or above the threshold
 
     def operator(self, declared: bool) -> None:
         """The operator's signal (topic or key): true declares the current episode successful."""
@@ -125,17 +136,25 @@ class SuccessJudge:
         if self.success:
             return True
         source = self.config.source
+        if source == "classifier":
+            return self._classify(step, now)
         if source in ("operator_topic", "operator_key"):
             hit = self._operator
-        elif source == "classifier":
-            hit = (self._classifier is not None and now - self._classifier[1] <= self.config.classifier_max_age_s
-                   and self._classifier[0] >= self.config.classifier_threshold)
         else:
             hit = self._dwell(stamp_ns, potential, valid)
         if hit:
             self.success = True
             self.declared_at_step = step
         return self.success
+
+    def _classify(self, step: int, now: float) -> bool:
+        above = (self._classifier is not None and now - self._classifier[1] <= self.config.classifier_max_age_s
+                 and self._classifier[0] >= self.config.classifier_threshold)
+        self._classifier_run = self._classifier_run + 1 if above else 0
+        verdict = self._classifier_run >= self.config.classifier_frames
+        if verdict and self.declared_at_step is None:
+            self.declared_at_step = step  # the first frame it declared success on
+        return verdict
 
     def _dwell(self, stamp_ns: int, potential: float, valid: bool) -> bool:
         if not (valid and math.isfinite(potential) and potential >= self.final_potential):
@@ -151,3 +170,4 @@ class SuccessJudge:
         self.declared_at_step = None
         self._operator = False  # a press for the last episode does not count for this one
         self._dwell_start_ns = None
+        self._classifier_run = 0

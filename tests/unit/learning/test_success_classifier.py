@@ -15,6 +15,7 @@ from flora.learning.success_classifier import (
     frames_from_bags,
     label_frames,
     train_success_classifier,
+    verdicts,
 )
 
 STEP_NS = 100_000_000
@@ -32,6 +33,16 @@ def test_labels_leave_out_the_frames_just_before_the_first_success() -> None:
 def test_first_declared_is_the_first_frame_at_the_threshold() -> None:
     assert first_declared(np.array([0.1, 0.49, 0.5, 0.9]), 0.5) == 2
     assert first_declared(np.array([0.1, 0.2]), 0.5) is None
+
+
+def test_verdicts_need_frames_in_a_row_and_drop_with_the_score() -> None:
+    scores = np.array([0.9, 0.1, 0.6, 0.7, 0.8, 0.2, 0.9])
+    assert verdicts(scores, 0.5).tolist() == [True, False, True, True, True, False, True]
+    assert verdicts(scores, 0.5, frames=2).tolist() == [False, False, False, True, True, False, False]
+    assert first_declared(scores, 0.5, frames=3) == 4
+    assert first_declared(scores, 0.5, frames=4) is None
+    with pytest.raises(ValueError, match="frames"):
+        verdicts(scores, 0.5, frames=0)
 
 
 def _frame(done: bool, rng: np.random.Generator) -> np.ndarray:

@@ -168,6 +168,11 @@ def test_with_a_success_classifier_the_demos_end_where_it_declares(setup: dict) 
     model.scores = lambda frames: np.zeros(len(frames))
     never = bench.as_classified(record, model)
     assert not never.terminated and len(never.actions) == len(record.actions)
+    # success_frames: over the threshold that many frames in a row (the success node's classifier_frames).
+    model.scores = lambda frames: (np.arange(len(frames)) % 3 != 0).astype(float)  # 0, 1, 1, 0, 1, 1, …
+    assert len(bench.as_classified(record, model).successes) == 2
+    assert len(bench.as_classified(record, model, success_frames=2).successes) == 3
+    assert not bench.as_classified(record, model, success_frames=3).terminated
     model.scores = lambda frames: np.ones(len(frames))
     assert bench.as_classified(record, model) is None
     # --confirm-success: a classifier that declares everywhere is believed only where the program's
@@ -207,7 +212,8 @@ def test_the_trace_has_a_row_per_frame_with_the_reward_and_the_truth(setup: dict
     assert recorded and all(abs(returns[s] - v) < 1e-3 for s, v in recorded.items())
     row = train[1]
     assert set(row["centres"]) == {"gripper", "handle", "box"} and 0.0 <= row["visible"]["handle"] <= 1.0
-    assert {"potential", "stage", "milestone", "gt_progress", "gt_stage", "keypoints"} <= set(row)
+    assert {"potential", "stage", "milestone", "signal", "gt_progress", "gt_stage", "keypoints"} <= set(row)
+    assert row["score"] is None and row["signal"] == row["success"]  # R from the sim: its flag is the signal
     assert train[0]["action"] is None and len(row["action"]) == 4 and all(-1 <= a <= 1 for a in row["action"])
     # bench/rl_trace.py reads it back: one line per episode, its return the one the bench recorded
     spec = importlib.util.spec_from_file_location("rl_trace_bench", ROOT / "bench" / "rl_trace.py")

@@ -57,6 +57,21 @@ def test_classifier_threshold_and_staleness() -> None:
     assert not other.frame(1, 0, 0, 0.0)
 
 
+def test_classifier_verdict_is_the_frames_own_after_classifier_frames_in_a_row() -> None:
+    judge = SuccessJudge(SuccessConfig(source="classifier", classifier_frames=2))
+    verdicts = []
+    for step, score in enumerate([0.2, 0.9, 0.3, 0.9, 0.9, 0.9, 0.4, 0.9]):
+        judge.classifier(score, now=float(step))
+        verdicts.append(judge.frame(1, step, step * 100 * MS, 0.0, now=float(step)))
+    # One frame over the threshold is not enough; two in a row are; a frame under it ends the verdict
+    # (not held, so the reward node's confirm_success needs the program's agreement on the same frame).
+    assert verdicts == [False, False, False, False, True, True, False, False]
+    assert judge.declared_at_step == 4
+    judge.classifier(0.9, now=8.0)
+    assert not judge.frame(2, 0, 10 * NS_PER_S, 0.0, now=8.0)  # a new episode counts afresh
+    assert judge.declared_at_step is None
+
+
 def test_operator_keys() -> None:
     assert parse_operator_key("\n") and parse_operator_key(" s \n") and parse_operator_key("Y")
     assert not parse_operator_key("n") and not parse_operator_key("q\n")
@@ -67,6 +82,7 @@ def test_operator_keys() -> None:
     ({"source": "potential_dwell"}, "needs the reward artifact"),
     ({"dwell_s": 0.0}, "dwell_s"),
     ({"classifier_type": "int8"}, "classifier_type"),
+    ({"classifier_frames": 0}, "classifier_frames"),
     ({"final_potential": -1.0}, "final_potential"),
     ({"clock": "wall"}, "clock must be one of"),
     ({"source": "potential_dwell", "final_potential": 1.0, "clock": "camera"}, "needs clock 'potential'"),
