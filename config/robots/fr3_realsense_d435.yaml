@@ -57,6 +57,7 @@ reward:                       # set per task, e.g. with --set potential.artifact
 success:                      # where the sparse reward R comes from (flora/robot/success.py for the trade-offs)
   source: operator_topic      # a person publishes std_msgs/Bool true on /flora/operator/success
   dwell_s: 1.0                # for potential_dwell
+  classifier_frames: 1        # for classifier: its score over the threshold on this many images in a row
 
 reset:
   mode: hardware              # go home through the bridge, then wait for /flora/operator/ready

@@ -22,8 +22,8 @@ that frame's stamp):
     An external success classifier publishes ``std_msgs/Bool`` or ``std_msgs/Float32`` (a score,
     success at ≥ ``threshold``). Unattended and independent of the reward, but it needs a trained
     model (and data to train it), and its false positives become reward too. Its verdict is the
-    frame's own, not held: once the score has been at or above the threshold for
-    ``classifier_frames`` frames in a row, and for as long as it stays there. Why not held: the
+    frame's own, not held: once its score has been at or above the threshold on
+    ``classifier_frames`` images in a row, and for as long as it stays there. Why not held: the
     reward node's ``confirm_success`` counts a success only on a frame the program puts in its last
     stage, and a held verdict would let a false positive early in the episode be confirmed by any
     later frame — the classifier and the program must agree on the same frame, as
@@ -66,7 +66,7 @@ class SuccessConfig:
     classifier_max_age_s: float = 1.0
     """classifier: a value older than this (wall clock) is ignored: a dead classifier declares nothing."""
     classifier_frames: int = 1
-    """classifier: frames in a row whose score must be at or above the threshold before it declares success."""
+    """classifier: outputs in a row (one per image it scores) at or above the threshold before it declares success."""
     clock: str = "potential"
     """Which frames get a signal: "potential" (PotentialState, the frames the reward node scores) or "camera"
     (colour images, for recording demonstrations before any reward exists; episodes from EpisodeEvent)."""
@@ -116,7 +116,7 @@ class SuccessJudge:
         self._operator = False
         self._dwell_start_ns: int | None = None
         self._classifier: tuple[float, float] | None = None  # (value, wall time it arrived)
-        self._classifier_run = 0  # frames in a row the classifier's value has been at or above the threshold
+        self._classifier_run = 0  # outputs in a row at or above the threshold (this episode)
 
     def operator(self, declared: bool) -> None:
         """The operator's signal (topic or key): true declares the current episode successful."""
@@ -127,6 +127,7 @@ class SuccessJudge:
         """A classifier output (Bool as 0/1, or a score) arriving at wall time ``now``."""
         if math.isfinite(value):
             self._classifier = (float(value), now)
+            self._classifier_run = self._classifier_run + 1 if value >= self.config.classifier_threshold else 0
 
     def frame(self, episode: int, step: int, stamp_ns: int, potential: float, valid: bool = True,
               now: float = 0.0) -> bool:
@@ -148,10 +149,8 @@ class SuccessJudge:
         return self.success
 
     def _classify(self, step: int, now: float) -> bool:
-        above = (self._classifier is not None and now - self._classifier[1] <= self.config.classifier_max_age_s
-                 and self._classifier[0] >= self.config.classifier_threshold)
-        self._classifier_run = self._classifier_run + 1 if above else 0
-        verdict = self._classifier_run >= self.config.classifier_frames
+        fresh = self._classifier is not None and now - self._classifier[1] <= self.config.classifier_max_age_s
+        verdict = fresh and self._classifier_run >= self.config.classifier_frames  # the run ends below threshold
         if verdict and self.declared_at_step is None:
             self.declared_at_step = step  # the first frame it declared success on
         return verdict

@@ -70,6 +70,12 @@ def test_classifier_verdict_is_the_frames_own_after_classifier_frames_in_a_row()
     judge.classifier(0.9, now=8.0)
     assert not judge.frame(2, 0, 10 * NS_PER_S, 0.0, now=8.0)  # a new episode counts afresh
     assert judge.declared_at_step is None
+    # It counts the classifier's outputs, not the frames that see them: one score seen twice is one.
+    judge.classifier(0.9, now=9.0)
+    assert not judge.frame(2, 1, 10 * NS_PER_S + 100 * MS, 0.0, now=9.0)
+    assert not judge.frame(2, 2, 10 * NS_PER_S + 200 * MS, 0.0, now=9.1)
+    judge.classifier(0.9, now=9.2)
+    assert judge.frame(2, 3, 10 * NS_PER_S + 300 * MS, 0.0, now=9.2)
 
 
 def test_operator_keys() -> None:
