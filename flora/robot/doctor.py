@@ -178,7 +178,9 @@ def check_limits(config: RobotConfig) -> list[Check]:
 def check_success_confirmation(config: RobotConfig) -> Check:
     """A classifier's false positives become reward unless the program's stage must confirm them."""
     if config.success.source != "classifier" or config.confirm_success:
-        return Check("success confirmation", OK, f"success source {config.success.source!r}, "
+        runs = (f", over {config.success.classifier_frames} classifier output(s) in a row"
+                if config.success.source == "classifier" else "")
+        return Check("success confirmation", OK, f"success source {config.success.source!r}{runs}, "
                      f"confirmed by the program's last stage: {'yes' if config.confirm_success else 'no'}")
     return Check("success confirmation", WARN, "success.source is 'classifier' and reward.confirm_success is false: "
                  "a classifier trained on a few demos is fooled by RL within minutes (README, 'On the robot'); "

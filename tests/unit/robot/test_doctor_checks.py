@@ -73,7 +73,9 @@ def test_a_classifier_success_source_wants_the_programs_confirmation() -> None:
     check = doctor.check_success_confirmation(RobotConfig.from_dict(raw))
     assert check.level == WARN and "reward.confirm_success: true" in check.message
     raw["reward"] = {**(raw.get("reward") or {}), "confirm_success": True}
-    assert doctor.check_success_confirmation(RobotConfig.from_dict(raw)).level == OK
+    raw["success"]["classifier_frames"] = 2
+    check = doctor.check_success_confirmation(RobotConfig.from_dict(raw))
+    assert check.level == OK and "over 2 classifier output(s) in a row" in check.message
 
 
 def sample(topic: str, type_name: str, rate_hz: float, n: int = 20, last: dict | None = None) -> TopicSample:
