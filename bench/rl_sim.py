@@ -72,7 +72,7 @@ from flora.flow.generator import FlowConfig, FlowError, FlowGenerator
 from flora.flow.motion_flow import MotionFlow
 from flora.flow.relocate import RelocationError
 from flora.flow.roi import RoiSpec
-from flora.learning.success_classifier import SuccessClassifier
+from flora.learning.success_classifier import SuccessClassifier, classifier_judge
 from flora.rl.actions import ROTATION_SCALE, TRANSLATION_SCALE
 from flora.rl.config import RLPDConfig
 from flora.rl.demo_bags import DemoRecord, read_demo_bags
@@ -108,8 +108,9 @@ class OnlineReward:
             raise ValueError(f"unknown reward {kind!r}; known: {', '.join(REWARDS)}")
         self.kind = kind
         self.classifier = classifier  # None: the sim's success flag is R
-        self.success_frames = success_frames  # the classifier's frames in a row (the success node's classifier_frames)
-        self._above = 0  # frames in a row the classifier's score has been at or above its threshold
+        # The success node's own judge of the classifier's scores (classifier_frames = success_frames).
+        self._judge = None if classifier is None else classifier_judge(classifier.config.threshold, success_frames)
+        self._episode, self._t = 0, 0
         self.artifact = artifact
         self.phi_max = artifact.phi_max
         self._potential = EpisodePotential(artifact) if kind == "flora" else None
@@ -119,7 +120,9 @@ class OnlineReward:
         self.last: dict[str, Any] = {}  # the last frame's potential, stage and milestone (for --trace)
 
     def start(self, flow0: MotionFlow, info: dict) -> None:
-        self._above = 0
+        self._episode, self._t = self._episode + 1, 0
+        if self._judge is not None:
+            self._judge.start(self._episode)
         if self._potential is not None:
             value = self._potential.start(flow0)
             self._flora.start(value.potential)
@@ -130,19 +133,19 @@ class OnlineReward:
 
     def step(self, flow: MotionFlow, info: dict, rgb: np.ndarray) -> tuple[float, bool]:
         """(shaped reward of the transition into this frame, done); success ends the episode (terminal)."""
-        score = None if self.classifier is None else self.classifier.score(rgb)
-        if score is not None:
-            self._above = self._above + 1 if score >= self.classifier.config.threshold else 0
-        signal = bool(info["success"]) if score is None else self._above >= self.success_frames
-        success = signal
+        self._t += 1
+        score, success = None, bool(info["success"])
+        if self._judge is not None:
+            score = self.classifier.score(rgb)
+            self._judge.classifier(score, now=0.0)
+            success = self._judge.frame(self._episode, self._t, self._t, 0.0, now=0.0)
         if self._potential is not None:
             value = self._potential(flow)
-            success = self._flora.confirmed(signal, value.stage)  # what ends the episode, too
-            shaped = self._flora.step(value.potential, success, value.stage)
+            shaped = self._flora.step(value.potential, success, value.stage)  # confirms it, with confirm_success
             # "signal": what the success source said, before any confirmation (--trace shows which one ended it)
             self.last = {"potential": value.potential, "stage": value.stage, "milestone": shaped.milestone,
-                         "signal": signal, "score": score}
-            return float(shaped.reward), success
+                         "signal": success, "score": score}
+            return float(shaped.reward), self._flora.done  # a confirmed success ends the episode
         if self._dense is not None:
             phi = info["ground_truth"]["progress"] * self.phi_max
             shaped = self._dense.step(phi, env_reward=float(success), terminal=success)

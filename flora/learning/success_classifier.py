@@ -35,9 +35,10 @@ import torch
 from torch import nn
 
 from flora.learning.frame_cnn import TorchThreads, frame_cnn, frames_to_tensor, random_shift
+from flora.robot.success import SuccessConfig, SuccessJudge
 
-__all__ = ["SuccessClassifier", "SuccessClassifierConfig", "SuccessFrames", "first_declared", "frames_from_bags",
-           "train_success_classifier", "verdicts"]
+__all__ = ["SuccessClassifier", "SuccessClassifierConfig", "SuccessFrames", "classifier_judge", "first_declared",
+           "frames_from_bags", "train_success_classifier", "verdicts"]
 
 FORMAT = "flora-success-classifier/1"
 
@@ -132,16 +133,21 @@ def frames_from_bags(bags: Sequence[str | Path], margin_steps: int = 5) -> Succe
 
 
 def verdicts(scores: np.ndarray, threshold: float, frames: int = 1) -> np.ndarray:
-    """(T,) bool: success on each frame as the ``success`` node judges it — the score at or above ``threshold``
-    on this frame and the ``frames - 1`` before it (:class:`flora.robot.success.SuccessConfig`'s
-    ``classifier_frames``)."""
-    if frames < 1:
-        raise ValueError(f"frames must be >= 1, got {frames}")
-    above = np.asarray(scores) >= threshold
-    run = np.zeros(above.shape, np.int64)
-    for t, hit in enumerate(above):
-        run[t] = (run[t - 1] + 1 if t else 1) if hit else 0
-    return run >= frames
+    """(T,) bool: success on each frame of one episode as the ``success`` node judges it (its
+    :class:`flora.robot.success.SuccessJudge`, one score per frame) — the score at or above ``threshold``
+    on this frame and the ``frames - 1`` before it (``classifier_frames``)."""
+    judge = classifier_judge(threshold, frames)
+    judge.start(0)
+    out = np.zeros(len(scores), bool)
+    for t, score in enumerate(np.asarray(scores, np.float64)):
+        judge.classifier(float(score), now=0.0)
+        out[t] = judge.frame(0, t, t, 0.0, now=0.0)
+    return out
+
+
+def classifier_judge(threshold: float, frames: int = 1) -> SuccessJudge:
+    """The ``success`` node's judge for a classifier source; fed without wall time (``now=0``), nothing goes stale."""
+    return SuccessJudge(SuccessConfig(source="classifier", classifier_threshold=threshold, classifier_frames=frames))
 
 
 def first_declared(scores: np.ndarray, threshold: float, frames: int = 1) -> int | None:

@@ -133,7 +133,7 @@ class SuccessJudge:
               now: float = 0.0) -> bool:
         """Success as of this frame (``now``: wall time, for the classifier's staleness)."""
         if episode != self.episode:
-            self._start(episode)
+            self.start(episode)
         if self.success:
             return True
         source = self.config.source
@@ -163,7 +163,9 @@ class SuccessJudge:
             self._dwell_start_ns = stamp_ns
         return (stamp_ns - self._dwell_start_ns) / NS_PER_S >= self.config.dwell_s
 
-    def _start(self, episode: int) -> None:
+    def start(self, episode: int) -> None:
+        """Judge ``episode`` from now on, afresh (its first frame does this itself; call it to feed the
+        classifier's outputs of that episode before its first frame is judged)."""
         self.episode = episode
         self.success = False
         self.declared_at_step = None
