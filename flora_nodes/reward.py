@@ -109,13 +109,13 @@ class RewardNode(Node):
             success = self.successes.pop(stamp)
             if self.shaping.done:
                 continue  # the episode already ended on an earlier success
-            confirmed = self.shaping.confirmed(success, msg.stage)
-            if success and not confirmed:
+            refused = self.shaping.refused
+            shaped = self.shaping.step(msg.potential, success, msg.stage)  # confirms it, with confirm_success
+            if self.shaping.refused > refused:
                 self.get_logger().info(f"episode {msg.episode} step {msg.step}: success signal refused, the program "
                                        f"is in stage {msg.stage}, not the last ({self.shaping.final_stage})",
                                        throttle_duration_sec=2.0)
-            success = confirmed
-            shaped = self.shaping.step(msg.potential, success, msg.stage)
+            success = shaped.env_reward > 0  # the success as counted
             self.pub.publish(convert.to_ros("flora_msgs/msg/RewardState", convert.reward_state_fields(
                 reward=shaped.reward, env_reward=shaped.env_reward, local_pbrs=shaped.local,
                 global_ms=shaped.global_, milestone=shaped.milestone, potential=msg.potential, stage=msg.stage,
