@@ -19,7 +19,7 @@ system-deps:
 
 $(VPY):
 	$(PYTHON) -m venv $(VENV)
-	$(VPY) -m pip install --quiet --upgrade "pip>=24" "setuptools>=68" wheel
+	$(VPY) -m pip install --quiet --upgrade "pip>=24" "setuptools>=77" wheel
 
 # Reinstall only when the dependency declarations change.
 $(INSTALL_STAMP): pyproject.toml requirements/constraints.txt | $(VPY)
