@@ -132,6 +132,8 @@ def learn(bags: Sequence[str | Path], spec: TaskSpec, config: LearnConfig | None
         scores["reach_gain_beside_target"] = best.reach_gain
     if best.setback is not None:
         scores["setback"] = best.setback
+    if best.finished is not None:
+        scores["demos_finished"] = best.finished
     if accuracy is not None:
         scores["label_accuracy"] = accuracy["overall"]
     seconds = time.perf_counter() - t0

@@ -45,6 +45,15 @@ and stayed there until the lid rose — RLPD learned to hover at the handle, 0/2
 same program with the goal at 6.5 cm (no setback) gave 17/20 at 4k. J alone prefers the tighter goal: its
 C_pbrs and C_prog count a finished stage's plateau against it, and the fall costs them one frame.
 
+Finish rule: every demonstration succeeds on its last frame, so that frame must be in the stage it is
+labelled (the last), where the potential is at its top. J counts it as one frame of a demo's stage
+alignment, and a last stage that the labels give a frame or two is nearly free to lose: measured on
+Meta-World lever-pull (session 26), BO tuned the last stage's goal so far the other way that its gate,
+``progress > 0.95 and Δvertical_offset(gripper, target) > 6.6 cm``, could never hold; no demo entered
+it, and a failed attempt that got as far scored as high as a success. So θ* is the best of the θ the
+inner loop evaluated among those with which the most training demos end in their labelled stage
+(BO's own best when it finishes them all); ``demos_finished`` (over D_demo) is reported.
+
 Per-stage scores given to the proposer (over D_demo):
 
 * ``stage_acc/k`` — fraction of frames labelled k whose predicted stage is k;
@@ -183,6 +192,8 @@ class CandidateRecord:
     """Share of the first stage's potential gain a gripper reaching beside the target still earns (reach check)."""
     setback: float | None = None
     """Mean over D_demo of each demo's largest sustained fall of the potential below its best so far."""
+    finished: float | None = None
+    """Share of D_demo whose last frame is in the stage it is labelled (the finish rule, module docstring)."""
     curves: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     """(potentials, stages) per demo of D_demo (train first, then val) at θ*."""
 
@@ -197,6 +208,8 @@ class CandidateRecord:
             terms["reach_gain_beside_target"] = self.reach_gain
         if self.setback is not None:
             terms["setback"] = self.setback
+        if self.finished is not None:
+            terms["demos_finished"] = self.finished
         return ScoredCandidate(program=self.program, theta=dict(self.theta), train_score=self.train.mean,
                                val_score=self.val.mean, terms=terms, curve_summary=self.curve_summary(),
                                iteration=self.iteration)
@@ -326,6 +339,13 @@ def setback(potentials: np.ndarray, window: int = 3) -> float:
     return float(np.max(np.maximum.accumulate(smooth) - smooth))
 
 
+def finished_share(curves: Sequence[tuple[np.ndarray, np.ndarray]], demos: Sequence[LabelledDemo]) -> float:
+    """Share of ``demos`` whose last frame's predicted stage is the stage it is labelled (1 with no demos)."""
+    if not demos:
+        return 1.0
+    return float(np.mean([int(s[-1]) == int(d.labels[-1]) for (_, s), d in zip(curves, demos, strict=True)]))
+
+
 def mean_setback(curves: Sequence[tuple[np.ndarray, np.ndarray]], window: int) -> float:
     """:func:`setback` averaged over the demos' (potentials, stages) curves."""
     return float(np.mean([setback(p, window) for p, _ in curves])) if curves else 0.0
@@ -387,15 +407,20 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
     high = np.array([program.parameter(n).high for n in names])
     x0 = np.array([program.parameter(n).default for n in names])
 
+    finishing: list[tuple[float, float, np.ndarray]] = []  # (share of demos finished, objective, x) per evaluation
+
     def objective(x: np.ndarray) -> float:
         theta = dict(zip(names, (float(v) for v in x), strict=True))
         score, curves = evaluate(compiled, theta, train, config.gamma, config.weights)
         total = score.total
+        finished = finished_share(curves, train)
         if config.setback_weight > 0:  # θ decides it: a goal the stage cannot hold through the next one
             total -= config.setback_weight * len(train) * mean_setback(curves, config.setback_window)
         if config.reach_check_weight > 0:  # θ too: a goal so loose that any approach completes the reach
             gain = reach_gain(compiled, theta, train, config.reach_check_offset, config.reach_check_roi)
             total -= config.reach_check_weight * len(train) * (gain or 0.0)
+        if math.isfinite(total):
+            finishing.append((finished, total, np.array(x, dtype=float)))
         return total
 
     bo = maximize_ucb(objective, low, high, x0, BOConfig(budget=config.bo_budget,
@@ -407,9 +432,11 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
         record.error = "every θ failed: " + (bo.failures[0] if bo.failures else "no evaluation")
         record.seconds = time.perf_counter() - t0
         return record
+    # The finish rule (module docstring): of the θ evaluated, the best among those most demos finish with.
+    best_x = max(finishing, key=lambda f: (f[0], f[1]))[2] if finishing else bo.best_x
     # Clip to the declared bounds: the GP works in a unit cube and floating point can step outside.
     record.theta = {n: float(np.clip(v, program.parameter(n).low, program.parameter(n).high))
-                    for n, v in zip(names, bo.best_x, strict=True)}
+                    for n, v in zip(names, best_x, strict=True)}
     try:
         record.train, train_curves = evaluate(compiled, record.theta, train, config.gamma, config.weights)
         record.val, val_curves = evaluate(compiled, record.theta, val, config.gamma, config.weights)
@@ -431,6 +458,7 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
                                        config.reach_check_roi)
         if record.reach_gain is not None and config.reach_check_weight > 0:
             record.value -= config.reach_check_weight * record.reach_gain
+        record.finished = finished_share(record.curves, all_demos)
         record.setback = mean_setback(record.curves, config.setback_window)
         if config.setback_weight > 0:
             record.value -= config.setback_weight * record.setback

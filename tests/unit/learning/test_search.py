@@ -14,6 +14,7 @@ from flora.learning.search import (
     SearchError,
     _inner_loop,
     evaluate,
+    finished_share,
     late_start_demos,
     mean_setback,
     reach_gain,
@@ -181,6 +182,43 @@ def test_the_setback_check_lowers_the_selection_value(splits) -> None:
     assert "setback" in weighted.scored().terms
     with pytest.raises(ValueError, match="setback_window"):
         SearchConfig(setback_window=2)
+
+
+# The synthetic demos are labelled "in_bin" (stage 2) on their last frame alone, as a demo cut at its
+# success is. Entering that stage here drops the potential to 0, so J alone prefers a gate that never opens.
+FALLS_ON_FINISH = (
+    "def potential(o_t, o_0, theta):\n"
+    "    d = distance(o_t, 'block', 'bin')\n"
+    "    if d < theta['done']:\n"
+    "        return 0.0, 2\n"
+    "    return 0.5 * progress(d, distance(o_0, 'block', 'bin'), 0.03), 1\n"
+)
+
+
+def test_the_finish_rule_keeps_each_demos_success_in_its_labelled_stage(splits) -> None:
+    train, val = splits
+    program = PotentialProgram("falls_on_finish", FALLS_ON_FINISH, (ParameterSpec("done", 0.0, 0.3, 0.005),))
+    record = _inner_loop(program, 0, train, val, SearchConfig(bo_budget=8, bo_initial_points=4, seed=0), 3, seed=0)
+    closed, curves = evaluate(compile_program(program), {"done": 0.005}, train, 0.99, SurrogateWeights())
+    assert finished_share(curves, train) == 0.0
+    assert record.finished == 1.0  # every demo ends in "in_bin" ...
+    assert record.train.total < closed.total  # ... though J alone scores the gate that never opens higher
+    assert record.scored().terms["demos_finished"] == 1.0
+
+
+def test_the_finish_rule_falls_back_to_bos_best_when_no_theta_finishes(splits) -> None:
+    train, val = splits
+    program = PotentialProgram("never_finishes", FALLS_ON_FINISH, (ParameterSpec("done", 0.0, 0.01, 0.005),))
+    record = _inner_loop(program, 0, train, val, SearchConfig(bo_budget=6, bo_initial_points=3, seed=0), 3, seed=0)
+    start, _ = evaluate(compile_program(program), program.defaults(), train, 0.99, SurrogateWeights())
+    assert record.finished == 0.0 and record.train.total >= start.total - 1e-9
+
+
+def test_finished_share_reads_each_demos_last_frame() -> None:
+    demos = [LabelledDemo(None, np.array([0, 1, 2])), LabelledDemo(None, np.array([0, 1, 1]))]  # type: ignore[arg-type]
+    curves = [(np.zeros(3), np.array([0, 1, 2])), (np.zeros(3), np.array([0, 1, 2]))]
+    assert finished_share(curves, demos) == 0.5
+    assert finished_share([], []) == 1.0
 
 
 class FixedProposer:
