@@ -407,20 +407,18 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
     high = np.array([program.parameter(n).high for n in names])
     x0 = np.array([program.parameter(n).default for n in names])
 
-    finishing: list[tuple[float, float, np.ndarray]] = []  # (share of demos finished, objective, x) per evaluation
+    finished_at: dict[bytes, float] = {}  # share of the training demos finished, per evaluated θ (bo.xs)
 
     def objective(x: np.ndarray) -> float:
         theta = dict(zip(names, (float(v) for v in x), strict=True))
         score, curves = evaluate(compiled, theta, train, config.gamma, config.weights)
         total = score.total
-        finished = finished_share(curves, train)
+        finished_at[np.asarray(x, dtype=float).tobytes()] = finished_share(curves, train)
         if config.setback_weight > 0:  # θ decides it: a goal the stage cannot hold through the next one
             total -= config.setback_weight * len(train) * mean_setback(curves, config.setback_window)
         if config.reach_check_weight > 0:  # θ too: a goal so loose that any approach completes the reach
             gain = reach_gain(compiled, theta, train, config.reach_check_offset, config.reach_check_roi)
             total -= config.reach_check_weight * len(train) * (gain or 0.0)
-        if math.isfinite(total):
-            finishing.append((finished, total, np.array(x, dtype=float)))
         return total
 
     bo = maximize_ucb(objective, low, high, x0, BOConfig(budget=config.bo_budget,
@@ -433,7 +431,9 @@ def _inner_loop(program: PotentialProgram, iteration: int, train: Sequence[Label
         record.seconds = time.perf_counter() - t0
         return record
     # The finish rule (module docstring): of the θ evaluated, the best among those most demos finish with.
-    best_x = max(finishing, key=lambda f: (f[0], f[1]))[2] if finishing else bo.best_x
+    evaluated = [(finished_at[np.asarray(x, dtype=float).tobytes()], v, x)
+                 for x, v in zip(bo.xs, bo.values, strict=True) if math.isfinite(v)]
+    best_x = max(evaluated, key=lambda e: (e[0], e[1]))[2]
     # Clip to the declared bounds: the GP works in a unit cube and floating point can step outside.
     record.theta = {n: float(np.clip(v, program.parameter(n).low, program.parameter(n).high))
                     for n, v in zip(names, best_x, strict=True)}

@@ -75,7 +75,8 @@ def test_search_tunes_theta_keeps_the_best_and_reflects(splits) -> None:
     assert all(b >= a for a, b in zip(result.best_per_iteration, result.best_per_iteration[1:], strict=False))
     assert result.best.value == max(r.value for r in result.history)
     assert result.best.value > 2.0  # of at most 3 (C_stage + C_prog + C_pbrs per demo)
-    for r in result.history:  # the warm start is evaluated first, so θ* is never worse than θ_0
+    # The warm start is evaluated first, so θ* is never worse than a θ_0 that finishes no more demos (finish rule).
+    for r in result.history:
         start, _ = evaluate(compile_program(r.program), r.program.defaults(), train, config.gamma, SurrogateWeights())
         assert r.train.total >= start.total - 1e-9
     # From the second iteration the proposer is given the top-m so far, best first, with per-stage scores.
